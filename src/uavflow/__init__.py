@@ -1,0 +1,10 @@
+"""uavflow: deep-RL navigation of UAVs through turbulent urban flow."""
+
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("uavflow")
+except PackageNotFoundError:  # running from a source tree without install
+    __version__ = "0.0.0+unknown"
+
+__all__ = ["__version__"]

@@ -1,0 +1,13 @@
+"""Exceptions that the CLI turns into one clear line on stderr and a non-zero exit."""
+
+
+class UavflowError(Exception):
+    """A user-facing error: bad input, bad config, a file that fails validation."""
+
+
+class FlowValidationError(UavflowError):
+    """A flow file does not meet the data contract (DESIGN.md, "Flow data")."""
+
+
+class ConfigError(UavflowError):
+    """A configuration is invalid (unknown key, wrong type, impossible value)."""

@@ -1,0 +1,446 @@
+"""The flow-field data model: the netCDF contract of DESIGN.md, in memory and on disk.
+
+A flow record is an :class:`xarray.Dataset` with
+
+- dims ``time``, ``y``, ``x`` on regular, strictly increasing grids (lengths in
+  units of the obstacle height ``h``, time in ``h/U_inf``);
+- ``u``, ``v`` float32 ``(time, y, x)``, optional ``w``, ``p``;
+- ``solid`` uint8 ``(y, x)``, 1 inside obstacles, where the velocity is 0;
+- ``obstacles`` float64 ``(obstacle, bound)``, bound = xmin, xmax, ymin, ymax:
+  the axis-aligned buildings the range finders see; optionally ``circles``
+  float64 ``(circle, circle_param)`` = xc, yc, r for round obstacles;
+- attributes ``Conventions``, ``title``, ``source``, ``history``,
+  ``length_scale``, ``velocity_scale``, ``reynolds_number`` (where known),
+  ``periodic_x``/``periodic_y`` (0/1) and ``provenance`` (a JSON string: inputs
+  with sha256, tool version, command).
+
+:func:`make_flow_dataset` builds one, :func:`validate_flow` names what is wrong
+with one, :func:`save_flow` writes one atomically, :func:`open_flow` reads and
+validates one. :class:`FlowField` is the validated, numpy-backed view that the
+sampler and the environments use.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import xarray as xr
+
+from uavflow.errors import FlowValidationError
+from uavflow.io import atomic_path, sha256_file
+
+if TYPE_CHECKING:
+    from uavflow.flow.sampler import FlowSampler
+
+BOUNDS = ("xmin", "xmax", "ymin", "ymax")
+CIRCLE_PARAMS = ("xc", "yc", "r")
+LENGTH_UNITS = "h"
+TIME_UNITS = "h/U_inf"
+VELOCITY_UNITS = "U_inf"
+REQUIRED_ATTRS = ("Conventions", "title", "source", "history", "length_scale", "velocity_scale")
+# Relative tolerance on grid regularity; coordinates are often stored in float32.
+_REGULAR_RTOL = 1e-4
+
+
+def provenance(
+    inputs: Iterable[str | os.PathLike[str]] = (),
+    command: str | None = None,
+    **extra: Any,
+) -> str:
+    """Return the ``provenance`` attribute: JSON with inputs (and their sha256),
+    tool version, command line and creation time."""
+    from uavflow import __version__
+
+    record: dict[str, Any] = {
+        "tool": "uavflow",
+        "tool_version": __version__,
+        "command": command if command is not None else " ".join(sys.argv),
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "inputs": [{"path": str(p), "sha256": sha256_file(p)} for p in inputs],
+    }
+    record.update(extra)
+    return json.dumps(record, sort_keys=True)
+
+
+def make_flow_dataset(
+    x: np.ndarray,
+    y: np.ndarray,
+    time: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    solid: np.ndarray | None = None,
+    obstacles: Sequence[Sequence[float]] | np.ndarray = (),
+    circles: Sequence[Sequence[float]] | np.ndarray = (),
+    *,
+    title: str,
+    source: str,
+    length_scale: float = 1.0,
+    velocity_scale: float = 1.0,
+    reynolds_number: float | None = None,
+    periodic_x: bool = False,
+    periodic_y: bool = False,
+    provenance_json: str | None = None,
+    extra_vars: Mapping[str, np.ndarray] | None = None,
+    attrs: Mapping[str, Any] | None = None,
+) -> xr.Dataset:
+    """Assemble a flow record that follows the contract (it is not validated here).
+
+    ``u``, ``v`` (and any ``extra_vars`` such as ``w``, ``p``) are ``(time, y, x)``;
+    velocity inside ``solid`` is set to 0.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    time = np.asarray(time, dtype=np.float64)
+    shape = (time.size, y.size, x.size)
+    if solid is None:
+        solid = np.zeros(shape[1:], dtype=np.uint8)
+    solid = np.asarray(solid, dtype=np.uint8)
+    obst = np.asarray(obstacles, dtype=np.float64).reshape(-1, 4)
+    circ = np.asarray(circles, dtype=np.float64).reshape(-1, 3)
+
+    def field(a: np.ndarray, name: str) -> np.ndarray:
+        a = np.asarray(a, dtype=np.float32)
+        if a.shape != shape:
+            raise FlowValidationError(
+                f"{name} has shape {a.shape}, expected (time, y, x) = {shape}")
+        return np.where(solid.astype(bool)[None], np.float32(0), a)
+
+    data_vars: dict[str, Any] = {
+        "u": (("time", "y", "x"), field(u, "u"), {"units": VELOCITY_UNITS,
+                                                  "long_name": "streamwise velocity"}),
+        "v": (("time", "y", "x"), field(v, "v"), {"units": VELOCITY_UNITS,
+                                                  "long_name": "vertical velocity"}),
+        "solid": (("y", "x"), solid, {"long_name": "1 inside obstacles", "units": "1"}),
+        "obstacles": (("obstacle", "bound"), obst,
+                      {"long_name": "axis-aligned obstacle bounds", "units": LENGTH_UNITS}),
+    }
+    if circ.size:
+        data_vars["circles"] = (("circle", "circle_param"), circ,
+                                {"long_name": "circular obstacles", "units": LENGTH_UNITS})
+    for name, arr in (extra_vars or {}).items():
+        units = "p_ref" if name == "p" else VELOCITY_UNITS
+        data_vars[name] = (("time", "y", "x"), field(arr, name), {"units": units})
+    coords: dict[str, Any] = {
+        "time": ("time", time, {"units": TIME_UNITS, "long_name": "time", "axis": "T"}),
+        "y": ("y", y, {"units": LENGTH_UNITS, "long_name": "vertical coordinate", "axis": "Y"}),
+        "x": ("x", x, {"units": LENGTH_UNITS, "long_name": "streamwise coordinate", "axis": "X"}),
+        "bound": ("bound", list(BOUNDS)),
+    }
+    if circ.size:
+        coords["circle_param"] = ("circle_param", list(CIRCLE_PARAMS))
+    now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    ds_attrs: dict[str, Any] = {
+        "Conventions": "CF-1.8",
+        "title": title,
+        "source": source,
+        "history": f"{now} created by uavflow",
+        "length_scale": float(length_scale),
+        "velocity_scale": float(velocity_scale),
+        "periodic_x": int(periodic_x),
+        "periodic_y": int(periodic_y),
+        "provenance": provenance_json if provenance_json is not None else provenance(),
+    }
+    if reynolds_number is not None:
+        ds_attrs["reynolds_number"] = float(reynolds_number)
+    ds_attrs.update(attrs or {})
+    return xr.Dataset(data_vars, coords=coords, attrs=ds_attrs)
+
+
+def _check_axis(ds: xr.Dataset, name: str, min_size: int) -> list[str]:
+    if name not in ds.coords:
+        return [f"missing coordinate '{name}'"]
+    c = np.asarray(ds[name].values, dtype=np.float64)
+    errs: list[str] = []
+    if c.ndim != 1 or c.size < min_size:
+        return [f"coordinate '{name}' needs at least {min_size} values, has {c.size}"]
+    if not np.all(np.isfinite(c)):
+        return [f"coordinate '{name}' has NaN or infinite values"]
+    d = np.diff(c)
+    if c.size > 1 and not np.all(d > 0):
+        errs.append(f"coordinate '{name}' is not strictly increasing")
+    elif c.size > 2 and np.max(np.abs(d - d.mean())) > _REGULAR_RTOL * abs(d.mean()) * 10:
+        errs.append(f"coordinate '{name}' is not regularly spaced")
+    if "units" not in ds[name].attrs:
+        errs.append(f"coordinate '{name}' has no 'units' attribute")
+    return errs
+
+
+def validate_flow(ds: xr.Dataset) -> list[str]:
+    """Return every way ``ds`` departs from the contract (empty when it is valid)."""
+    errs: list[str] = []
+    for name in ("u", "v", "solid", "obstacles"):
+        if name not in ds.variables:
+            errs.append(f"missing variable '{name}'")
+    errs += _check_axis(ds, "x", 2) + _check_axis(ds, "y", 2) + _check_axis(ds, "time", 1)
+    if errs:
+        return errs
+    for name in ("u", "v", "w", "p"):
+        if name not in ds:
+            continue
+        if ds[name].dims != ("time", "y", "x"):
+            errs.append(f"variable '{name}' has dims {ds[name].dims}, expected ('time', 'y', 'x')")
+        elif "units" not in ds[name].attrs:
+            errs.append(f"variable '{name}' has no 'units' attribute")
+    if ds["solid"].dims != ("y", "x"):
+        errs.append(f"variable 'solid' has dims {ds['solid'].dims}, expected ('y', 'x')")
+    if ds["obstacles"].dims != ("obstacle", "bound") or ds["obstacles"].shape[1:] != (4,):
+        errs.append("variable 'obstacles' must have dims (obstacle, bound) with 4 bounds")
+    if "circles" in ds and (ds["circles"].dims != ("circle", "circle_param")
+                            or ds["circles"].shape[1:] != (3,)):
+        errs.append("variable 'circles' must have dims (circle, circle_param) with 3 values")
+    missing = [a for a in REQUIRED_ATTRS if a not in ds.attrs]
+    if missing:
+        errs.append(f"missing global attribute(s): {', '.join(missing)}")
+    if errs:
+        return errs
+
+    solid = np.asarray(ds["solid"].values)
+    if not np.isin(solid, (0, 1)).all():
+        errs.append("variable 'solid' must hold only 0 and 1")
+    fluid = solid == 0
+    for name in ("u", "v"):
+        arr = np.asarray(ds[name].values)
+        bad = ~np.isfinite(arr) & fluid[None]
+        if bad.any():
+            k, j, i = (int(a[0]) for a in np.nonzero(bad))
+            errs.append(
+                f"variable '{name}' has {int(bad.sum())} NaN/inf value(s) outside solids "
+                f"(first at time index {k}, y={float(ds.y[j]):.4g}, x={float(ds.x[i]):.4g})"
+            )
+    obst = np.asarray(ds["obstacles"].values, dtype=np.float64)
+    circ = (np.asarray(ds["circles"].values, dtype=np.float64) if "circles" in ds
+            else np.zeros((0, 3)))
+    if not np.all(np.isfinite(obst)) or np.any(obst[:, 0] >= obst[:, 1]) or np.any(
+        obst[:, 2] >= obst[:, 3]
+    ):
+        errs.append("obstacle bounds must be finite with xmin < xmax and ymin < ymax")
+        return errs
+    if np.any(circ[:, 2] <= 0) if circ.size else False:
+        errs.append("circle radii must be positive")
+        return errs
+    errs += _check_mask_against_shapes(
+        np.asarray(ds.x.values, np.float64), np.asarray(ds.y.values, np.float64), solid, obst, circ
+    )
+    return errs
+
+
+def shapes_mask(
+    x: np.ndarray, y: np.ndarray, obstacles: np.ndarray, circles: np.ndarray | None = None,
+    pad: float = 0.0,
+) -> np.ndarray:
+    """Boolean ``(y, x)`` mask of grid nodes inside the rectangles/circles (grown by ``pad``)."""
+    X, Y = np.meshgrid(x, y)
+    inside = np.zeros(X.shape, dtype=bool)
+    for xmin, xmax, ymin, ymax in np.asarray(obstacles).reshape(-1, 4):
+        inside |= (X >= xmin - pad) & (X <= xmax + pad) & (Y >= ymin - pad) & (Y <= ymax + pad)
+    if circles is not None:
+        for xc, yc, r in np.asarray(circles).reshape(-1, 3):
+            inside |= (X - xc) ** 2 + (Y - yc) ** 2 <= (r + pad) ** 2
+    return inside
+
+
+def _check_mask_against_shapes(
+    x: np.ndarray, y: np.ndarray, solid: np.ndarray, obst: np.ndarray, circ: np.ndarray
+) -> list[str]:
+    # Nodes well inside a shape must be solid; solid nodes must lie within a
+    # shape grown by one cell (a mask from a solver or a regridder is staircased).
+    cell = max(float(np.diff(x).mean()), float(np.diff(y).mean()))
+    core = shapes_mask(x, y, obst, circ, pad=-cell)
+    grown = shapes_mask(x, y, obst, circ, pad=1.01 * cell)
+    errs = []
+    n_open = int((core & (solid == 0)).sum())
+    if n_open:
+        errs.append(f"obstacle bounds disagree with the solid mask: {n_open} node(s) inside an "
+                    "obstacle are not solid")
+    n_stray = int(((solid == 1) & ~grown).sum())
+    if n_stray:
+        errs.append(f"obstacle bounds disagree with the solid mask: {n_stray} solid node(s) lie "
+                    "outside every obstacle")
+    return errs
+
+
+def save_flow(ds: xr.Dataset, path: str | os.PathLike[str], validate: bool = True) -> Path:
+    """Write ``ds`` to netCDF-4 atomically: zlib-compressed, chunked one frame per chunk."""
+    if validate:
+        errs = validate_flow(ds)
+        if errs:
+            raise FlowValidationError(f"refusing to write an invalid flow: {errs[0]}")
+    path = Path(path)
+    ny, nx = ds.sizes["y"], ds.sizes["x"]
+    encoding: dict[str, dict[str, Any]] = {}
+    for name in ds.data_vars:
+        enc: dict[str, Any] = {"zlib": True, "complevel": 4}
+        if ds[name].dims == ("time", "y", "x"):
+            enc["chunksizes"] = (1, ny, nx)
+            enc["_FillValue"] = None
+        encoding[str(name)] = enc
+    with atomic_path(path, suffix=".nc") as tmp:
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
+    return path
+
+
+def open_flow(path: str | os.PathLike[str]) -> FlowField:
+    """Open and validate a flow file; raise :class:`FlowValidationError` naming the problem."""
+    return FlowField.open(path)
+
+
+def _load_dataset(path: Path) -> xr.Dataset:
+    if not path.exists():
+        raise FlowValidationError(f"flow file not found: {path}")
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            return ds.load()
+    except FlowValidationError:
+        raise
+    except Exception as exc:  # netCDF4/HDF5 raise many types for a corrupt file
+        raise FlowValidationError(f"cannot read flow file {path}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class FlowField:
+    """A validated flow record held as numpy arrays (what the sampler and envs read).
+
+    ``u``/``v`` are float32 ``(nt, ny, nx)``; grids are regular; ``obstacles`` is
+    ``(n, 4)`` (xmin, xmax, ymin, ymax) and ``circles`` ``(m, 3)`` (xc, yc, r).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    time: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    solid: np.ndarray
+    obstacles: np.ndarray
+    circles: np.ndarray
+    periodic_x: bool = False
+    periodic_y: bool = False
+    attrs: dict[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+
+    # -- construction ---------------------------------------------------------
+    @classmethod
+    def from_dataset(cls, ds: xr.Dataset, path: Path | None = None) -> FlowField:
+        errs = validate_flow(ds)
+        if errs:
+            where = f"{path}: " if path is not None else ""
+            more = f" (and {len(errs) - 1} more problem(s))" if len(errs) > 1 else ""
+            raise FlowValidationError(f"{where}{errs[0]}{more}")
+        solid = np.asarray(ds["solid"].values, dtype=np.uint8)
+        fluid = (solid == 0)[None]
+        u = np.where(fluid, np.asarray(ds["u"].values, np.float32), np.float32(0))
+        v = np.where(fluid, np.asarray(ds["v"].values, np.float32), np.float32(0))
+        circ = ds["circles"].values if "circles" in ds else np.zeros((0, 3))
+        return cls(
+            x=np.asarray(ds.x.values, np.float64),
+            y=np.asarray(ds.y.values, np.float64),
+            time=np.asarray(ds.time.values, np.float64),
+            u=np.ascontiguousarray(u),
+            v=np.ascontiguousarray(v),
+            solid=solid,
+            obstacles=np.asarray(ds["obstacles"].values, np.float64).reshape(-1, 4),
+            circles=np.asarray(circ, np.float64).reshape(-1, 3),
+            periodic_x=bool(int(ds.attrs.get("periodic_x", 0))),
+            periodic_y=bool(int(ds.attrs.get("periodic_y", 0))),
+            attrs=dict(ds.attrs),
+            path=path,
+        )
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> FlowField:
+        p = Path(path)
+        return cls.from_dataset(_load_dataset(p), path=p)
+
+    def to_dataset(self) -> xr.Dataset:
+        keep = {k: v for k, v in self.attrs.items() if k not in {
+            "Conventions", "title", "source", "length_scale", "velocity_scale",
+            "reynolds_number", "periodic_x", "periodic_y", "provenance"}}
+        ds = make_flow_dataset(
+            self.x, self.y, self.time, self.u, self.v, self.solid, self.obstacles, self.circles,
+            title=str(self.attrs.get("title", "uavflow flow")),
+            source=str(self.attrs.get("source", "uavflow")),
+            length_scale=float(self.attrs.get("length_scale", 1.0)),
+            velocity_scale=float(self.attrs.get("velocity_scale", 1.0)),
+            reynolds_number=self.attrs.get("reynolds_number"),
+            periodic_x=self.periodic_x, periodic_y=self.periodic_y,
+            provenance_json=self.attrs.get("provenance"),
+            attrs=keep,
+        )
+        return ds
+
+    # -- derived facts --------------------------------------------------------
+    @property
+    def nt(self) -> int:
+        return int(self.time.size)
+
+    @property
+    def dx(self) -> float:
+        return float((self.x[-1] - self.x[0]) / (self.x.size - 1))
+
+    @property
+    def dy(self) -> float:
+        return float((self.y[-1] - self.y[0]) / (self.y.size - 1))
+
+    @property
+    def dt(self) -> float:
+        """Frame spacing (0 for a single frozen frame)."""
+        return float((self.time[-1] - self.time[0]) / (self.nt - 1)) if self.nt > 1 else 0.0
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """Domain (xmin, xmax, ymin, ymax)."""
+        return float(self.x[0]), float(self.x[-1]), float(self.y[0]), float(self.y[-1])
+
+    @property
+    def v_max(self) -> float:
+        """Largest flow speed over all frames."""
+        u, v = self.u.astype(np.float64), self.v.astype(np.float64)
+        return float(np.sqrt(np.max(u**2 + v**2)))
+
+    def frames(self, start: int = 0, stop: int | None = None) -> FlowField:
+        """The sub-record of frames ``start:stop`` (for train/held-out splits)."""
+        sl = slice(start, stop)
+        return FlowField(
+            self.x, self.y, self.time[sl], self.u[sl], self.v[sl], self.solid, self.obstacles,
+            self.circles, self.periodic_x, self.periodic_y, dict(self.attrs), self.path,
+        )
+
+    def sampler(self, time_mode: str = "clamp") -> FlowSampler:
+        from uavflow.flow.sampler import FlowSampler
+
+        return FlowSampler(self, time_mode=time_mode)
+
+    def summary(self) -> dict[str, Any]:
+        """Facts for ``uavflow flow info`` (JSON-serialisable)."""
+        xmin, xmax, ymin, ymax = self.bounds
+        prov = self.attrs.get("provenance")
+        try:
+            prov_obj = json.loads(prov) if isinstance(prov, str) else prov
+        except json.JSONDecodeError:
+            prov_obj = prov
+        return {
+            "path": str(self.path) if self.path else None,
+            "title": self.attrs.get("title"),
+            "source": self.attrs.get("source"),
+            "grid": {"nx": int(self.x.size), "ny": int(self.y.size), "dx": self.dx, "dy": self.dy,
+                     "x": [xmin, xmax], "y": [ymin, ymax]},
+            "time": {"frames": self.nt, "start": float(self.time[0]), "end": float(self.time[-1]),
+                     "dt": self.dt},
+            "v_max": self.v_max,
+            "reynolds_number": self.attrs.get("reynolds_number"),
+            "length_scale": self.attrs.get("length_scale"),
+            "velocity_scale": self.attrs.get("velocity_scale"),
+            "periodic": {"x": self.periodic_x, "y": self.periodic_y},
+            "obstacles": [dict(zip(BOUNDS, map(float, o), strict=True)) for o in self.obstacles],
+            "circles": [dict(zip(CIRCLE_PARAMS, map(float, c), strict=True)) for c in self.circles],
+            "solid_fraction": float(self.solid.mean()),
+            "provenance": prov_obj,
+        }
+
