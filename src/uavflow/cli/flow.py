@@ -8,6 +8,7 @@ import typer
 from rich.table import Table
 
 from uavflow.cli._app import app, console, print_json
+from uavflow.errors import UavflowError
 from uavflow.flow.dataset import open_flow
 
 flow_app = typer.Typer(
@@ -89,3 +90,89 @@ def show(
         target = out if out is not None else file.with_suffix(".png")
         render_flow_png(flow, target, frame, component)
     console.print(f"wrote {target}")
+
+
+@flow_app.command("generate")
+def generate(
+    case: str = typer.Option("urban", "--case", "-c",
+                             help="Generator case: urban (the default flow: train + held-out "
+                                  "records), cylinder (Schäfer & Turek 2D-2 validation), or "
+                                  "another registered case (see --list)."),
+    list_cases: bool = typer.Option(False, "--list", help="List the generator cases and exit."),
+    out: Path = typer.Option(Path("."), "--out", "-o",
+                             help="Output directory, or a .nc file name (several records get "
+                                  "_<record> appended). Files: <case>_<record>.nc."),
+    reynolds: float | None = typer.Option(None, "--re", help="Reynolds number (case default: "
+                                          "urban 1000 on h and U_inf, cylinder 100)."),
+    resolution: int | None = typer.Option(None, "--resolution",
+                                          help="Lattice cells per reference length (urban 40 "
+                                               "per building height, cylinder 20 per D)."),
+    spinup: float | None = typer.Option(None, "--spinup", help="Simulated time before the "
+                                        "first frame, in h/U_inf (urban 30)."),
+    frames: int | None = typer.Option(None, "--frames", help="Frames per record (urban 300)."),
+    dt: float | None = typer.Option(None, "--dt", help="Frame spacing in h/U_inf "
+                                    "(urban 0.0875)."),
+    seed: int | None = typer.Option(None, "--seed", help="Seed of the initial perturbation."),
+    option: list[str] = typer.Option([], "--option", "-O", metavar="NAME=VALUE",
+                                     help="A case-specific setting (repeatable), e.g. "
+                                          "-O smagorinsky=0.15 -O domain=[-3,6,0,4] for urban "
+                                          "and cylinder (any ChannelFlowConfig field)."),
+    threads: int | None = typer.Option(None, "--threads",
+                                       help="numba threads (default: all cores, but 1 on a "
+                                            "machine with 2 or fewer); results are identical "
+                                            "for any count."),
+    cached: bool = typer.Option(False, "--cached", help="Print the paths of the cached default "
+                                "records (generating them once if missing) instead of writing "
+                                "to --out."),
+    from_record: Path | None = typer.Option(None, "--from-record",
+                                            help="Regenerate the records of the run that wrote "
+                                                 "this flow file (its generator_config)."),
+    progress: bool = typer.Option(True, "--progress/--no-progress",
+                                  help="Show the progress bar (on stderr)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the written paths as JSON."),
+) -> None:
+    """Simulate a built-in flow with the lattice-Boltzmann generator and write its records.
+
+    The default writes urban_train.nc (300 frames 0.0875 apart, after the spin-up)
+    and urban_heldout.nc (the next 300 frames of the same flow) into --out.
+    """
+    import sys
+
+    from uavflow.flow.builtin import default_flow_path
+    from uavflow.flow.generate import CASES, CaseOptions, regenerate, write_case
+
+    if list_cases:
+        if json_out:
+            print_json({name: c.help for name, c in CASES.items()})
+        else:
+            for name, c in CASES.items():
+                console.print(f"[bold cyan]{name}[/]  {c.help}", highlight=False)
+        return
+    extra = {}
+    for item in option:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise UavflowError(f"--option expects NAME=VALUE, got {item!r}")
+        extra[name.strip()] = value.strip()
+    command = " ".join(["uavflow", *sys.argv[1:]])
+    given = [name for name, value in (("--re", reynolds), ("--resolution", resolution),
+                                      ("--spinup", spinup), ("--frames", frames), ("--dt", dt),
+                                      ("--seed", seed)) if value is not None]
+    if (cached or from_record is not None) and (given or extra or case != "urban"):
+        flag = "--cached" if cached else "--from-record"
+        got = ", ".join(given + (["--option"] if extra else [])) or "--case"
+        raise UavflowError(f"{flag} takes no simulation options (got {got})")
+    if cached:
+        paths = [default_flow_path(split, progress=progress) for split in ("train", "heldout")]
+    elif from_record is not None:
+        paths = regenerate(from_record, out, progress=progress)
+    else:
+        options = CaseOptions(reynolds=reynolds, resolution=resolution, spinup=spinup,
+                              frames=frames, dt=dt, seed=seed, progress=progress,
+                              threads=threads, command=command, extra=extra)
+        paths = write_case(case, out, options)
+    if json_out:
+        print_json({"paths": [str(p) for p in paths]})
+        return
+    for p in paths:
+        console.print(str(p), highlight=False, soft_wrap=True)

@@ -1,0 +1,596 @@
+"""Built-in flow generators: a registry of named cases and the lattice-Boltzmann channel.
+
+A *case* is a function registered with :func:`register_case` that takes
+:class:`CaseOptions` and returns one flow record (an :class:`xarray.Dataset`
+built with :func:`~uavflow.flow.dataset.make_flow_dataset`), a mapping
+``{suffix: Dataset}``, or an iterable of ``(suffix, Dataset)`` pairs — a
+generator lets a long simulation hand over one record before it computes the
+next. :func:`write_case` runs a case and saves its records as
+``<case>_<suffix>.nc`` (``<case>.nc`` for an empty suffix).
+
+The two cases here both run :func:`simulate_channel`, a 2D channel with
+axis-aligned rectangles and circles, simulated by :mod:`uavflow.flow.lbm`:
+
+- ``urban`` (the default flow): the paper's two buildings, Re = 1000 on the height
+  of building 1, a power-law boundary-layer inflow, no-slip ground, free-slip top,
+  a sponge before the outlet; a training record of 300 frames 0.0875 apart and a
+  held-out record of the next 300 frames of the same flow.
+- ``cylinder``: Schäfer & Turek (1996) benchmark 2D-2, a cylinder in a channel at
+  Re = 100 (lengths in cylinder diameters, velocities in the mean inflow velocity).
+
+Every record carries the full :class:`ChannelFlowConfig` as JSON (attribute
+``generator_config``), so :func:`regenerate` can recompute it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from uavflow.errors import ConfigError, UavflowError
+from uavflow.flow.dataset import (
+    make_flow_dataset,
+    provenance,
+    save_flow,
+    shapes_mask,
+    validate_flow,
+)
+from uavflow.flow.lbm import TOPS, D2Q9Channel, set_threads
+
+# Bump when a change to the solver or the set-up changes the numbers it writes:
+# the cached default records are keyed by it.
+GENERATOR_VERSION = "1"
+INFLOWS = ("power", "uniform", "parabolic")
+PAPER_BUILDINGS = ((-0.25, 0.25, 0.0, 1.0), (1.25, 1.75, 0.0, 0.5))
+
+
+# -- the channel set-up ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ChannelFlowConfig:
+    """A 2D channel flow, lengths in the reference length ``h``, velocities in ``U_inf``.
+
+    The lattice covers ``domain`` (xmin, xmax, ymin, ymax) with ``resolution``
+    cells per ``h``; records are resampled onto the nodes of ``window`` at
+    ``output_resolution`` nodes per ``h``. ``u_lattice`` caps the lattice speed of
+    ``U_inf`` (it sets the Mach number and the time step; the exact value is chosen
+    so that a whole number of steps fits in ``frame_dt``). ``records`` lists
+    (suffix, frame count) of the consecutive records written after ``spinup``.
+    """
+
+    case: str = "urban"
+    title: str = "uavflow built-in urban flow"
+    domain: tuple[float, float, float, float] = (-3.0, 6.0, 0.0, 3.0)
+    window: tuple[float, float, float, float] = (-2.0, 4.0, 0.0, 3.0)
+    rectangles: tuple[tuple[float, float, float, float], ...] = PAPER_BUILDINGS
+    circles: tuple[tuple[float, float, float], ...] = ()
+    reynolds: float = 1000.0
+    resolution: int = 40
+    output_resolution: int = 40
+    u_lattice: float = 0.1
+    smagorinsky: float = 0.2
+    inflow: str = "power"
+    inflow_exponent: float = 1.0 / 7.0
+    inflow_thickness: float = 1.0
+    top: str = "free-slip"
+    sponge_length: float = 2.0
+    sponge_tau: float = 1.0
+    sponge_strength: float = 0.05
+    spinup: float = 30.0
+    ramp: float = 5.0
+    frame_dt: float = 0.0875
+    records: tuple[tuple[str, int], ...] = (("train", 300), ("heldout", 300))
+    perturbation: float = 0.01
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        x0, x1, y0, y1 = self.domain
+        wx0, wx1, wy0, wy1 = self.window
+        checks = [
+            (x1 > x0 and y1 > y0, "domain must have xmin < xmax and ymin < ymax"),
+            (x0 <= wx0 < wx1 <= x1 and y0 <= wy0 < wy1 <= y1, "window must lie inside domain"),
+            (self.reynolds > 0, "Reynolds number must be positive"),
+            (self.resolution >= 4, "resolution must be at least 4 cells per h"),
+            (self.output_resolution >= 1, "output resolution must be at least 1 node per h"),
+            (0 < self.u_lattice <= 0.2, "u_lattice must be in (0, 0.2] (Mach number)"),
+            (self.smagorinsky >= 0, "Smagorinsky constant must be >= 0"),
+            (self.inflow in INFLOWS, f"inflow must be one of {INFLOWS}"),
+            (self.inflow_thickness > 0 and self.inflow_exponent > 0,
+             "inflow thickness and exponent must be positive"),
+            (self.top in TOPS, f"top boundary must be one of {TOPS}"),
+            (0 <= self.sponge_length < x1 - x0, "sponge length must be in [0, domain length)"),
+            (self.sponge_tau > 0.5, "sponge_tau must exceed 0.5"),
+            (0 <= self.sponge_strength <= 1, "sponge_strength must be in [0, 1]"),
+            (self.spinup >= 0 and self.ramp >= 0, "spin-up and ramp must be >= 0"),
+            (self.frame_dt > 0, "frame spacing must be positive"),
+            (len(self.records) > 0 and all(n >= 1 for _, n in self.records),
+             "at least one record with at least one frame"),
+            (self.perturbation >= 0, "perturbation must be >= 0"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ConfigError(f"{msg} (got {self._describe()})")
+        for r in self.rectangles:
+            if len(r) != 4 or not (r[0] < r[1] and r[2] < r[3]):
+                raise ConfigError(f"rectangle {r} must be (xmin, xmax, ymin, ymax), min < max")
+        for c in self.circles:
+            if len(c) != 3 or c[2] <= 0:
+                raise ConfigError(f"circle {c} must be (xc, yc, r) with r > 0")
+
+    def _describe(self) -> str:
+        return (f"domain={self.domain}, window={self.window}, Re={self.reynolds}, "
+                f"resolution={self.resolution}, u_lattice={self.u_lattice}")
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> ChannelFlowConfig:
+        try:
+            raw = json.loads(text)
+            names = {f.name for f in dataclasses.fields(cls)}
+            unknown = set(raw) - names
+            if unknown:
+                raise ConfigError(f"unknown generator config key(s): {sorted(unknown)}")
+            tuples = {"domain", "window"}
+            nested = {"rectangles", "circles", "records"}
+            for k in tuples & raw.keys():
+                raw[k] = tuple(raw[k])
+            for k in nested & raw.keys():
+                raw[k] = tuple(tuple(item) for item in raw[k])
+            return cls(**raw)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"invalid generator config: {exc}") from None
+
+    def with_(self, **changes: Any) -> ChannelFlowConfig:
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+    def with_options(self, extra: Mapping[str, Any]) -> ChannelFlowConfig:
+        """Apply ``name=value`` overrides (``--option`` on the CLI); strings are parsed by the
+        type of the field (numbers, ``true``/``false``, JSON lists for tuples)."""
+        fields = {f.name for f in dataclasses.fields(self)} - {"case"}
+        changes: dict[str, Any] = {}
+        for name, raw in extra.items():
+            if name not in fields:
+                raise ConfigError(f"case {self.case!r} has no option {name!r}; it knows "
+                                  f"{sorted(fields)}")
+            current = getattr(self, name)
+            value = raw
+            if isinstance(raw, str) and not isinstance(current, str):
+                try:
+                    value = json.loads(raw.lower() if isinstance(current, bool) else raw)
+                except ValueError:
+                    raise ConfigError(f"option {name}={raw!r} is not valid JSON/number") from None
+            if isinstance(current, tuple):
+                if not isinstance(value, list | tuple):
+                    raise ConfigError(f"option {name}={raw!r} must be a JSON list")
+                value = _as_tuple(value, numeric=name != "records")
+            elif isinstance(current, float) and isinstance(value, int | float):
+                value = float(value)
+            if type(value) is not type(current):
+                raise ConfigError(f"option {name}={raw!r} must be of type "
+                                  f"{type(current).__name__}")
+            changes[name] = value
+        return dataclasses.replace(self, **changes)
+
+
+def _as_tuple(value: Any, numeric: bool) -> Any:
+    """Nested lists -> nested tuples (numbers as floats where ``numeric``)."""
+    if isinstance(value, list | tuple):
+        return tuple(_as_tuple(v, numeric) for v in value)
+    if numeric and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+@dataclass(frozen=True)
+class LatticeUnits:
+    """The lattice that a :class:`ChannelFlowConfig` maps to."""
+
+    nx: int
+    ny: int
+    dx: float  # cell size in h
+    dt: float  # time step in h/U_inf
+    u: float  # lattice velocity of U_inf
+    tau: float  # BGK relaxation time of the molecular viscosity
+    steps_per_frame: int
+    spinup_steps: int
+
+    @classmethod
+    def of(cls, cfg: ChannelFlowConfig) -> LatticeUnits:
+        x0, x1, y0, y1 = cfg.domain
+        nx = round((x1 - x0) * cfg.resolution)
+        ny = round((y1 - y0) * cfg.resolution)
+        dx = 1.0 / cfg.resolution
+        steps = math.ceil(cfg.frame_dt / dx / cfg.u_lattice - 1e-9)
+        u = cfg.frame_dt / dx / steps
+        dt = u * dx
+        tau = 0.5 + 3.0 * u * cfg.resolution / cfg.reynolds
+        return cls(nx, ny, dx, dt, u, tau, steps, round(cfg.spinup / dt))
+
+
+def inflow_profile(cfg: ChannelFlowConfig, y: np.ndarray) -> np.ndarray:
+    """Inlet streamwise velocity (units of U_inf) at heights ``y``."""
+    y0, y1 = cfg.domain[2], cfg.domain[3]
+    eta = np.clip((y - y0), 0.0, None)
+    if cfg.inflow == "uniform":
+        return np.ones_like(y)
+    if cfg.inflow == "parabolic":  # mean velocity 1 (Schäfer & Turek: U_max = 1.5 U_mean)
+        s = (y - y0) / (y1 - y0)
+        return 6.0 * s * (1.0 - s)
+    return np.minimum(eta / cfg.inflow_thickness, 1.0) ** cfg.inflow_exponent
+
+
+def _axis_weights(q: np.ndarray, q0: float, dq: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Lower index and weight into a cell-centred axis padded by one ghost cell a side."""
+    s = (q - q0) / dq + 0.5  # padded index: ghost 0, cell k at k + 1
+    i0 = np.clip(np.floor(s).astype(np.int64), 0, n)
+    return i0, np.clip(s - i0, 0.0, 1.0)
+
+
+class _Resampler:
+    """Bilinear map from lattice cell centres onto the output nodes, wall-aware.
+
+    The lattice field is padded with ghost cells that put the wall values on the
+    boundaries: velocity 0 on the no-slip ground (and top), zero normal velocity
+    and zero shear on a free-slip top, zero gradient at inlet and outlet.
+    """
+
+    def __init__(self, cfg: ChannelFlowConfig, lat: LatticeUnits, x: np.ndarray, y: np.ndarray):
+        x0, _, y0, _ = cfg.domain
+        self.ix, self.wx = _axis_weights(x, x0, lat.dx, lat.nx)
+        self.iy, self.wy = _axis_weights(y, y0, lat.dx, lat.ny)
+        self.top_sign_u = -1.0 if cfg.top == "no-slip" else 1.0
+
+    def __call__(self, a: np.ndarray, normal: bool) -> np.ndarray:
+        p = np.empty((a.shape[0] + 2, a.shape[1] + 2))
+        p[1:-1, 1:-1] = a
+        p[0, 1:-1] = -a[0]
+        p[-1, 1:-1] = -a[-1] if (normal or self.top_sign_u < 0) else a[-1]
+        p[:, 0] = p[:, 1]
+        p[:, -1] = p[:, -2]
+        iy, ix = self.iy[:, None], self.ix[None, :]
+        wy, wx = self.wy[:, None], self.wx[None, :]
+        return ((1 - wy) * ((1 - wx) * p[iy, ix] + wx * p[iy, ix + 1])
+                + wy * ((1 - wx) * p[iy + 1, ix] + wx * p[iy + 1, ix + 1]))
+
+
+def _output_grid(cfg: ChannelFlowConfig) -> tuple[np.ndarray, np.ndarray]:
+    wx0, wx1, wy0, wy1 = cfg.window
+    nx = round((wx1 - wx0) * cfg.output_resolution)
+    ny = round((wy1 - wy0) * cfg.output_resolution)
+    return np.linspace(wx0, wx1, nx + 1), np.linspace(wy0, wy1, ny + 1)
+
+
+def build_solver(
+    cfg: ChannelFlowConfig, backend: str = "numba", parallel: bool = True
+) -> tuple[D2Q9Channel, LatticeUnits]:
+    """The lattice, its geometry and boundary data for ``cfg``, at the initial state."""
+    lat = LatticeUnits.of(cfg)
+    x0, x1, y0, _ = cfg.domain
+    xc = x0 + (np.arange(lat.nx) + 0.5) * lat.dx
+    yc = y0 + (np.arange(lat.ny) + 0.5) * lat.dx
+    solid = shapes_mask(xc, yc, np.asarray(cfg.rectangles, float).reshape(-1, 4),
+                        np.asarray(cfg.circles, float).reshape(-1, 3))
+    tau = np.full((lat.ny, lat.nx), lat.tau)
+    sponge = np.zeros((lat.ny, lat.nx))
+    if cfg.sponge_length > 0:
+        s = np.clip((xc - (x1 - cfg.sponge_length)) / cfg.sponge_length, 0.0, 1.0)[None, :] ** 2
+        tau += (max(cfg.sponge_tau, lat.tau) - lat.tau) * s
+        sponge += cfg.sponge_strength * s
+    u_in = lat.u * inflow_profile(cfg, yc)
+    solver = D2Q9Channel(solid, tau, (u_in, np.zeros_like(u_in)), smagorinsky=cfg.smagorinsky,
+                         sponge=sponge, top=cfg.top, backend=backend, parallel=parallel)
+    # Start from the inflow profile everywhere, plus a fixed seeded perturbation that
+    # breaks any symmetry so shedding starts at the same time in every run.
+    rng = np.random.default_rng(cfg.seed)
+    amp = cfg.perturbation * lat.u
+    ramp0 = _ramp(0.0, cfg.ramp)
+    ux = ramp0 * u_in[:, None] + amp * rng.standard_normal((lat.ny, lat.nx))
+    uy = amp * rng.standard_normal((lat.ny, lat.nx))
+    solver.initialise(ux, uy)
+    return solver, lat
+
+
+def _ramp(t: float, duration: float) -> float:
+    if duration <= 0 or t >= duration:
+        return 1.0
+    return 0.5 * (1.0 - math.cos(math.pi * t / duration))
+
+
+def simulate_channel(
+    cfg: ChannelFlowConfig,
+    *,
+    progress: bool = True,
+    backend: str = "numba",
+    threads: int | None = None,
+    command: str | None = None,
+) -> Iterator[tuple[str, xr.Dataset]]:
+    """Run ``cfg`` and yield ``(suffix, record)`` for each of ``cfg.records`` in turn.
+
+    Only one record's frames are held at a time: the next one is simulated after
+    the caller has taken the previous one.
+    """
+    # The parallel kernel even on one thread: it measured ~25 % faster than the serial
+    # one (and gives bit-identical results on any number of threads).
+    set_threads(threads)
+    solver, lat = build_solver(cfg, backend=backend, parallel=True)
+    x, y = _output_grid(cfg)
+    resample = _Resampler(cfg, lat, x, y)
+    rects = np.asarray(cfg.rectangles, float).reshape(-1, 4)
+    circs = np.asarray(cfg.circles, float).reshape(-1, 3)
+    # Record exactly the shapes that fall in the window (clipped to it).
+    wx0, wx1, wy0, wy1 = cfg.window
+    keep = (rects[:, 0] < wx1) & (rects[:, 1] > wx0) & (rects[:, 2] < wy1) & (rects[:, 3] > wy0)
+    rects = np.column_stack([np.clip(rects[keep, :2], wx0, wx1),
+                             np.clip(rects[keep, 2:], wy0, wy1)])
+    solid_out = shapes_mask(x, y, rects, circs).astype(np.uint8)
+    total_frames = sum(n for _, n in cfg.records)
+    t_end = lat.spinup_steps * lat.dt + (total_frames - 1) * cfg.frame_dt
+
+    with _Progress(progress, cfg.case, t_end) as bar:
+        step = 0
+
+        def advance(n: int) -> None:
+            nonlocal step
+            done = 0
+            while done < n:
+                chunk = min(n - done, lat.steps_per_frame)
+                if step * lat.dt < cfg.ramp:
+                    for _ in range(chunk):
+                        solver.step(1, _ramp(step * lat.dt, cfg.ramp))
+                        step += 1
+                else:
+                    solver.step(chunk)
+                    step += chunk
+                done += chunk
+                bar.update(step * lat.dt)
+
+        advance(lat.spinup_steps)
+        frame = 0
+        for suffix, n in cfg.records:
+            u = np.empty((n, y.size, x.size), np.float32)
+            v = np.empty_like(u)
+            for k in range(n):
+                if frame > 0:
+                    advance(lat.steps_per_frame)
+                _, ux, uy = solver.moments()
+                if not (np.isfinite(ux).all() and np.isfinite(uy).all()):
+                    raise UavflowError(
+                        f"the lattice-Boltzmann solver diverged at t = {step * lat.dt:.3f}: "
+                        f"lower the Reynolds number ({cfg.reynolds:g}) or raise the resolution "
+                        f"({cfg.resolution} cells per h)")
+                u[k] = resample(ux / lat.u, normal=False)
+                v[k] = resample(uy / lat.u, normal=True)
+                frame += 1
+            t0 = (frame - n) * cfg.frame_dt
+            time = t0 + cfg.frame_dt * np.arange(n)
+            record = _record(cfg, lat, suffix, x, y, time, u, v, solid_out, rects, circs,
+                             command)
+            del u, v
+            yield suffix, record
+            del record  # the caller has it: do not hold it through the next record
+
+
+def _record(
+    cfg: ChannelFlowConfig, lat: LatticeUnits, suffix: str, x: np.ndarray, y: np.ndarray,
+    time: np.ndarray, u: np.ndarray, v: np.ndarray, solid: np.ndarray, rects: np.ndarray,
+    circs: np.ndarray, command: str | None,
+) -> xr.Dataset:
+    lattice = {"nx": lat.nx, "ny": lat.ny, "dx": lat.dx, "dt": lat.dt, "u_lattice": lat.u,
+               "tau": lat.tau, "steps_per_frame": lat.steps_per_frame,
+               "spinup_steps": lat.spinup_steps, "mach": lat.u * math.sqrt(3.0)}
+    prov = provenance(command=command, generator=f"uavflow.flow.generate v{GENERATOR_VERSION}",
+                      generator_case=cfg.case, record=suffix, lattice=lattice)
+    title = f"{cfg.title} ({suffix} record)" if suffix else cfg.title
+    return make_flow_dataset(
+        x, y, time, u, v, solid, rects, circs,
+        title=title,
+        source=(f"uavflow lattice-Boltzmann D2Q9 generator v{GENERATOR_VERSION} "
+                "(regularised BGK + Smagorinsky)"),
+        reynolds_number=cfg.reynolds,
+        provenance_json=prov,
+        attrs={"generator_config": cfg.to_json(), "generator_version": GENERATOR_VERSION,
+               "generator_case": cfg.case, "record": suffix,
+               "time_origin": "end of spin-up", "spinup": lat.spinup_steps * lat.dt},
+    )
+
+
+class _Progress:
+    """A rich progress bar over simulated time (or nothing)."""
+
+    def __init__(self, enabled: bool, label: str, total: float) -> None:
+        self.enabled, self.label, self.total = enabled, label, total
+        self._bar: Any = None
+
+    def __enter__(self) -> _Progress:
+        if self.enabled:
+            from rich.console import Console
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self._bar = Progress(
+                TextColumn("[bold]{task.description}"), BarColumn(),
+                TextColumn("t = {task.completed:7.2f} / {task.total:.2f} h/U"),
+                TimeRemainingColumn(), console=Console(stderr=True), transient=False)
+            self._bar.__enter__()
+            self._task = self._bar.add_task(f"simulating {self.label}", total=self.total)
+        return self
+
+    def update(self, t: float) -> None:
+        if self._bar is not None:
+            self._bar.update(self._task, completed=min(t, self.total))
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
+
+
+def probe_frequency(signal: np.ndarray, dt: float) -> float:
+    """Dominant frequency of a probe time series (mean-crossing count, interpolated).
+
+    Used to measure shedding frequencies: with lengths in ``D`` and times in
+    ``D/U`` the result is the Strouhal number.
+    """
+    s = np.asarray(signal, np.float64)
+    s = s - s.mean()
+    up = np.nonzero((s[:-1] < 0) & (s[1:] >= 0))[0]
+    if up.size < 2:
+        raise UavflowError("the probe signal crosses its mean fewer than twice: no frequency")
+    t_cross = (up - s[up] / (s[up + 1] - s[up])) * dt
+    return float((up.size - 1) / (t_cross[-1] - t_cross[0]))
+
+
+# -- the case registry ----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CaseOptions:
+    """Options every case understands; ``None`` means the case's own default."""
+
+    reynolds: float | None = None
+    resolution: int | None = None
+    spinup: float | None = None
+    frames: int | None = None
+    dt: float | None = None
+    seed: int | None = None
+    progress: bool = True
+    threads: int | None = None
+    command: str | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+
+CaseOutput = xr.Dataset | Mapping[str, xr.Dataset] | Iterable[tuple[str, xr.Dataset]]
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    help: str
+    fn: Callable[[CaseOptions], CaseOutput]
+
+
+CASES: dict[str, Case] = {}
+
+
+def register_case(name: str, help: str) -> Callable[[Callable[[CaseOptions], CaseOutput]],
+                                                    Callable[[CaseOptions], CaseOutput]]:
+    """Decorator: register ``fn(options) -> record(s)`` as the generator case ``name``."""
+
+    def deco(fn: Callable[[CaseOptions], CaseOutput]) -> Callable[[CaseOptions], CaseOutput]:
+        if name in CASES and CASES[name].fn is not fn:
+            raise ValueError(f"generator case {name!r} is already registered")
+        CASES[name] = Case(name, help, fn)
+        return fn
+
+    return deco
+
+
+def get_case(name: str) -> Case:
+    try:
+        return CASES[name]
+    except KeyError:
+        raise UavflowError(f"unknown generator case {name!r}; known: {', '.join(CASES)}") from None
+
+
+def run_case(name: str, options: CaseOptions | None = None) -> Iterator[tuple[str, xr.Dataset]]:
+    """Run case ``name`` and yield its ``(suffix, record)`` pairs."""
+    out = get_case(name).fn(options or CaseOptions())
+    if isinstance(out, xr.Dataset):
+        yield "", out
+    elif isinstance(out, Mapping):
+        yield from out.items()
+    else:
+        yield from out
+
+
+def record_path(out: Path, case: str, suffix: str, several: bool) -> Path:
+    """Where a record goes: ``out`` may be a directory or a ``.nc`` file name."""
+    if out.suffix == ".nc":
+        return out.with_name(f"{out.stem}_{suffix}.nc") if (several and suffix) else out
+    return out / (f"{case}_{suffix}.nc" if suffix else f"{case}.nc")
+
+
+def write_case(name: str, out: str | Path = ".", options: CaseOptions | None = None) -> list[Path]:
+    """Run case ``name`` and save its records under ``out`` (directory or ``.nc`` file)."""
+    out = Path(out)
+    if out.exists() and out.suffix == ".nc" and out.is_dir():
+        raise UavflowError(f"{out} is a directory; give a directory or a .nc file name")
+    paths = []
+    for suffix, ds in run_case(name, options):
+        errs = validate_flow(ds)
+        if errs:
+            raise UavflowError(f"case {name!r} produced an invalid record: {errs[0]}")
+        paths.append(save_flow(ds, record_path(out, name, suffix, several=bool(suffix)),
+                               validate=False))
+        del ds
+    return paths
+
+
+def regenerate(path: str | Path, out: str | Path, progress: bool = True) -> list[Path]:
+    """Recompute every record of the run that wrote the flow file ``path``."""
+    with xr.open_dataset(Path(path), engine="netcdf4") as ds:
+        text = ds.attrs.get("generator_config")
+    if not isinstance(text, str):
+        raise UavflowError(f"{path} has no 'generator_config' attribute (not a generated record)")
+    cfg = ChannelFlowConfig.from_json(text)
+    out = Path(out)
+    paths = []
+    for suffix, rec in simulate_channel(cfg, progress=progress):
+        paths.append(save_flow(rec, record_path(out, cfg.case, suffix, several=bool(suffix))))
+    return paths
+
+
+# -- the built-in cases ---------------------------------------------------------------
+
+
+def urban_config(options: CaseOptions | None = None) -> ChannelFlowConfig:
+    """The default urban flow (the paper's geometry), with ``options`` applied."""
+    o = options or CaseOptions()
+    cfg = ChannelFlowConfig()
+    frames = o.frames
+    records = None if frames is None else tuple((s, frames) for s, _ in cfg.records)
+    return cfg.with_(reynolds=o.reynolds, resolution=o.resolution, spinup=o.spinup,
+                     frame_dt=o.dt, seed=o.seed, records=records).with_options(o.extra)
+
+
+def cylinder_config(options: CaseOptions | None = None) -> ChannelFlowConfig:
+    """Schäfer & Turek 2D-2 in cylinder diameters D and mean inflow velocity U_mean."""
+    o = options or CaseOptions()
+    cfg = ChannelFlowConfig(
+        case="cylinder",
+        title="Schäfer & Turek 2D-2: cylinder in a channel",
+        domain=(0.0, 22.0, 0.0, 4.1), window=(0.0, 22.0, 0.0, 4.1),
+        rectangles=(), circles=((2.0, 2.0, 0.5),),
+        reynolds=100.0, resolution=20, output_resolution=10, u_lattice=0.05, smagorinsky=0.0,
+        inflow="parabolic", top="no-slip", sponge_length=0.0, spinup=40.0, ramp=2.0,
+        frame_dt=0.1, records=(("", 400),),
+    )
+    frames = o.frames
+    records = None if frames is None else (("", frames),)
+    return cfg.with_(reynolds=o.reynolds, resolution=o.resolution, spinup=o.spinup,
+                     frame_dt=o.dt, seed=o.seed, records=records).with_options(o.extra)
+
+
+@register_case("urban", "The paper's two buildings in a boundary layer (train + held-out records).")
+def urban(options: CaseOptions) -> Iterator[tuple[str, xr.Dataset]]:
+    return simulate_channel(urban_config(options), progress=options.progress,
+                            threads=options.threads, command=options.command)
+
+
+@register_case("cylinder", "Schäfer & Turek (1996) 2D-2: cylinder in a channel, Re = 100.")
+def cylinder(options: CaseOptions) -> Iterator[tuple[str, xr.Dataset]]:
+    return simulate_channel(cylinder_config(options), progress=options.progress,
+                            threads=options.threads, command=options.command)
+
+
+# The Zermelo validation flows register their cases on import (after register_case exists).
+from uavflow.flow import analytic as _analytic, spectral as _spectral  # noqa: E402,F401,I001
