@@ -7,4 +7,7 @@ try:
 except PackageNotFoundError:  # running from a source tree without install
     __version__ = "0.0.0+unknown"
 
-__all__ = ["__version__"]
+# Registers the Gymnasium environments (string entry points only: cheap to import).
+from uavflow import envs as envs  # noqa: E402
+
+__all__ = ["__version__", "envs"]

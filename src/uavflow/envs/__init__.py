@@ -1,0 +1,48 @@
+"""Gymnasium environments: urban navigation (single and natively batched).
+
+Importing this package registers the environments with Gymnasium by string
+entry points, so it stays cheap (numba and the kernels load on first use):
+
+- ``"uavflow/UrbanFlow-v0"``: :class:`UrbanFlowEnv`, with ``vector_entry_point``
+  :class:`UrbanFlowVectorEnv` for ``gymnasium.make_vec(...,
+  vectorization_mode="vector_entry_point")``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from gymnasium.envs.registration import register, registry
+
+_EXPORTS = {
+    "UrbanFlowEnv": "uavflow.envs.urban",
+    "UrbanFlowVectorEnv": "uavflow.envs.vector",
+    "EnvConfig": "uavflow.envs.config",
+    "RewardConfig": "uavflow.envs.config",
+    "SensorConfig": "uavflow.envs.config",
+    "Area": "uavflow.envs.config",
+    "OUTCOMES": "uavflow.envs.kernel",
+    "OUTCOME_CODES": "uavflow.envs.kernel",
+    "TERMS": "uavflow.envs.reward",
+}
+__all__ = sorted(_EXPORTS)
+
+_ENVS = {
+    "uavflow/UrbanFlow-v0": ("uavflow.envs.urban:UrbanFlowEnv",
+                             "uavflow.envs.vector:UrbanFlowVectorEnv"),
+    "uavflow/Zermelo-v0": ("uavflow.envs.zermelo:ZermeloEnv",
+                           "uavflow.envs.zermelo:ZermeloVectorEnv"),
+}
+
+for _id, (_entry, _vector_entry) in _ENVS.items():
+    if _id not in registry:
+        # The env enforces its own step limit (config max_steps), so no TimeLimit wrapper.
+        register(id=_id, entry_point=_entry, vector_entry_point=_vector_entry)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        import importlib
+
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'uavflow.envs' has no attribute {name!r}")

@@ -1,0 +1,169 @@
+"""Configuration of the urban navigation environment: pydantic models and presets.
+
+Every number the environment uses lives here. Two presets:
+
+- ``paper``: the constants of the authors' public code (DESIGN.md), with their
+  bugs not reproduced: the starting snapshot is random, success means being
+  within ``target_radius`` of the target (a disc, not an annulus), the
+  acceleration penalties are ``-0.2|a| - 0.5|omega_dot|`` (not swapped), and the
+  speed cap ``1.4 v_max`` is applied. The authors' code has no best-direction
+  term, so its weight is 0; the range finders do not see the ground.
+- ``default``: ``paper`` plus two changes, each argued in :data:`DEFAULT_CHANGES`.
+
+Build one with ``EnvConfig.preset("paper")``, ``EnvConfig.preset("default",
+reward={"crash": -80})`` (nested overrides), or ``EnvConfig.model_validate(d)``.
+Unknown keys are errors (``extra="forbid"``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from uavflow.errors import ConfigError
+
+PRESETS = ("paper", "default")
+
+#: What the ``default`` preset changes relative to ``paper``, and why.
+DEFAULT_CHANGES = {
+    "sensors.ground": "True: the rays also see the ground. Leaving the domain through the "
+    "ground ends the episode with a penalty, so the agent should be able to sense it; in the "
+    "paper preset the ground is invisible until it is hit.",
+    "reward.best_direction": "0.1: the paper's text has a best-direction term "
+    "zeta*f(beta_best) that the authors' code lacks; default keeps it, small enough that it "
+    "cannot outweigh the transition reward (8 * ~0.1 per step).",
+}
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Area(_Model):
+    """An axis-aligned rectangle ``x[0] <= x <= x[1]``, ``y[0] <= y <= y[1]`` (units of h)."""
+
+    x: tuple[float, float]
+    y: tuple[float, float]
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Area:
+        if not (self.x[0] <= self.x[1] and self.y[0] <= self.y[1]):
+            raise ValueError(f"area bounds must be ordered, got x={self.x}, y={self.y}")
+        return self
+
+
+class RewardConfig(_Model):
+    """Weights of the per-step reward terms and the terminal rewards.
+
+    Per step: ``transition*(d_prev - d) - obstacle*exp(-obstacle_decay*d_min)
+    + free_space*[ray ahead sees nothing within free_distance]
+    + best_direction*cos(beta_best)*[it does] + control_bonus/(1+|a|+|omega_dot|)
+    - accel_penalty*|a| - angular_accel_penalty*|omega_dot| + step - energy*|v_prop|``.
+    """
+
+    transition: float = 8.0  # sigma
+    obstacle: float = 3.0  # alpha
+    obstacle_decay: float = Field(25.0, ge=0.0)  # psi
+    free_space: float = 0.2  # r_free
+    free_distance: float = Field(2.0, gt=0.0)
+    best_direction: float = 0.0  # zeta; f(beta) = cos(beta)
+    control_bonus: float = 0.3
+    accel_penalty: float = 0.2
+    angular_accel_penalty: float = 0.5
+    step: float = -0.2
+    energy: float = 0.2  # kappa
+    #: "airspeed": |v_prop| = |ground velocity - flow velocity| = |v| (v the state velocity,
+    #: the paper's definition read with its "current velocity" being the ground velocity);
+    #: "authors": |v - v_flow| with v the state velocity, as the authors' code computes it.
+    energy_velocity: Literal["airspeed", "authors"] = "airspeed"
+    success: float = 50.0
+    crash: float = -60.0
+    out_of_bounds: float = -20.0
+    timeout: float = 0.0
+
+
+class SensorConfig(_Model):
+    """The 9 range finders at relative angles 2*pi*k/9, k = -4..4."""
+
+    range: float = Field(2.0, gt=0.0)
+    ground: bool = False  # rays also hit the line y = ymin of the domain
+
+
+class EnvConfig(_Model):
+    """Everything the urban navigation environment needs besides the flow record."""
+
+    #: Agent step (time units h/U_inf); None = the flow's snapshot spacing.
+    dt: float | None = Field(None, gt=0.0)
+    substeps: int = Field(1, ge=1)  # RK4 steps per agent step
+    max_steps: int = Field(80, ge=1)
+    accel_max: float = Field(3.0, gt=0.0)  # a in [-accel_max, accel_max]
+    angular_accel_max: float = Field(math.pi / 4, gt=0.0)  # omega_dot bound
+    speed_cap_factor: float = Field(1.4, gt=0.0)  # |v| <= factor * v_max (all frames)
+    #: Absolute speed cap overriding ``speed_cap_factor * v_max`` (needed for a still flow).
+    speed_cap: float | None = Field(None, gt=0.0)
+    start_area: Area = Area(x=(-1.8, -1.0), y=(0.2, 1.0))
+    target_area: Area = Area(x=(2.2, 3.8), y=(0.2, 1.0))
+    target_radius: float = Field(0.2, gt=0.0)
+    heading_range: tuple[float, float] = (0.0, math.pi / 2)
+    initial_speed: float = Field(0.0, ge=0.0)  # along the initial heading
+    #: Half-open range [lo, hi) of frame indices the starting snapshot is drawn from
+    #: (train / held-out splits); None = every frame.
+    start_frames: tuple[int, int] | None = None
+    #: Flow time past the last frame: "wrap" treats the record as periodic, "clamp" freezes it.
+    #: An episode that starts at a random snapshot runs up to max_steps * dt past it, beyond
+    #: the end of the record for late starts; "wrap" keeps the flow moving there.
+    time_mode: Literal["clamp", "wrap"] = "wrap"
+    sensors: SensorConfig = SensorConfig()
+    reward: RewardConfig = RewardConfig()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> EnvConfig:
+        if self.heading_range[0] > self.heading_range[1]:
+            raise ValueError(f"heading_range must be ordered, got {self.heading_range}")
+        if self.start_frames is not None and not 0 <= self.start_frames[0] < self.start_frames[1]:
+            raise ValueError(f"start_frames must satisfy 0 <= lo < hi, got {self.start_frames}")
+        if self.reward.free_distance > self.sensors.range:
+            raise ValueError(
+                f"reward.free_distance ({self.reward.free_distance}) cannot exceed the sensor "
+                f"range ({self.sensors.range}): the rays could never see that far"
+            )
+        return self
+
+    @classmethod
+    def preset(cls, name: str = "default", **overrides: Any) -> EnvConfig:
+        """A preset with (nested) overrides, e.g. ``preset("paper", reward={"crash": -80})``."""
+        if name not in PRESETS:
+            raise ConfigError(f"unknown env preset {name!r}; choose one of {PRESETS}")
+        base: dict[str, Any] = {}
+        if name == "default":
+            base = {"sensors": {"ground": True}, "reward": {"best_direction": 0.1}}
+        merged = _merge(base, overrides)
+        return cls.load(merged)
+
+    @classmethod
+    def load(cls, data: EnvConfig | dict[str, Any] | str | None) -> EnvConfig:
+        """An EnvConfig from itself, a dict, a preset name, or None (the default preset)."""
+        if isinstance(data, EnvConfig):
+            return data
+        if data is None:
+            return cls.preset("default")
+        if isinstance(data, str):
+            return cls.preset(data)
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            where = ".".join(str(p) for p in first["loc"]) or "config"
+            raise ConfigError(f"invalid env config at {where}: {first['msg']}") from None
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, val in over.items():
+        if isinstance(val, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], val)
+        else:
+            out[key] = val
+    return out

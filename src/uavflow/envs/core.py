@@ -1,0 +1,210 @@
+"""State, parameters and bookkeeping shared by the single and the vector urban env.
+
+:class:`EnvCore` resolves the flow and the config, checks them against each
+other, packs them into the vectors the kernels read, holds the state of N
+environments and turns kernel output into Gymnasium-style infos. Both
+:class:`~uavflow.envs.urban.UrbanFlowEnv` (N = 1) and
+:class:`~uavflow.envs.vector.UrbanFlowVectorEnv` are thin layers over it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from uavflow.envs import kernel as K
+from uavflow.envs.config import Area, EnvConfig
+from uavflow.envs.dynamics import flow_arrays
+from uavflow.envs.reward import N_TERMS, TERMS, reward_params
+from uavflow.envs.sensors import N_RAYS
+from uavflow.errors import ConfigError, UavflowError
+from uavflow.flow.dataset import FlowField, open_flow
+
+FlowLike = FlowField | str | os.PathLike[str] | None
+OVERRIDES = ("start", "target", "heading", "frame")
+
+
+def resolve_flow(flow: FlowLike) -> FlowField:
+    """A FlowField from itself, a path, or None (the built-in training flow)."""
+    if isinstance(flow, FlowField):
+        return flow
+    if flow is None:
+        from uavflow.flow.builtin import default_flow_path
+
+        flow = default_flow_path("train")
+    return open_flow(flow)
+
+
+def _area_hits_shapes(area: Area, rects: np.ndarray, circles: np.ndarray) -> bool:
+    (x0, x1), (y0, y1) = area.x, area.y
+    for xmin, xmax, ymin, ymax in rects:
+        if x0 <= xmax and xmin <= x1 and y0 <= ymax and ymin <= y1:
+            return True
+    for xc, yc, r in circles:
+        px, py = min(max(xc, x0), x1), min(max(yc, y0), y1)
+        if (px - xc) ** 2 + (py - yc) ** 2 <= r * r:
+            return True
+    return False
+
+
+class EnvCore:
+    """N urban-navigation environments: packed parameters, state arrays, kernel calls."""
+
+    def __init__(self, num_envs: int, flow: FlowLike, config: EnvConfig | dict | str | None):
+        if num_envs < 1:
+            raise ConfigError(f"num_envs must be >= 1, got {num_envs}")
+        self.n = int(num_envs)
+        self.flow = resolve_flow(flow)
+        self.config = cfg = EnvConfig.load(config)
+        f = self.flow
+        xmin, xmax, ymin, ymax = f.bounds
+        self.rects = np.ascontiguousarray(f.obstacles, dtype=np.float64).reshape(-1, 4)
+        self.circles = np.ascontiguousarray(f.circles, dtype=np.float64).reshape(-1, 3)
+        for name, area in (("start_area", cfg.start_area), ("target_area", cfg.target_area)):
+            if not (xmin <= area.x[0] and area.x[1] <= xmax and ymin <= area.y[0]
+                    and area.y[1] <= ymax):
+                raise ConfigError(f"{name} {area.x} x {area.y} is not inside the flow domain "
+                                  f"[{xmin:g}, {xmax:g}] x [{ymin:g}, {ymax:g}]")
+            if _area_hits_shapes(area, self.rects, self.circles):
+                raise ConfigError(f"{name} {area.x} x {area.y} overlaps a building")
+        self.dt = cfg.dt if cfg.dt is not None else f.dt
+        if not self.dt > 0:
+            raise ConfigError("the flow has a single frame, so set the env's dt explicitly")
+        self.v_max = f.v_max
+        self.speed_cap = cfg.speed_cap if cfg.speed_cap is not None else (
+            cfg.speed_cap_factor * self.v_max)
+        if not self.speed_cap > 0:
+            raise ConfigError("the flow is still (v_max = 0), so set the env's speed_cap")
+        f0, f1 = cfg.start_frames if cfg.start_frames is not None else (0, f.nt)
+        if f1 > f.nt:
+            raise ConfigError(f"start_frames {cfg.start_frames} exceeds the record's "
+                              f"{f.nt} frames")
+        self.start_frames = (f0, f1)
+
+        p = np.zeros(K.P_SIZE)
+        p[[K.P_DT, K.P_SUB, K.P_MAX_STEPS, K.P_AMAX, K.P_WMAX, K.P_CAP]] = (
+            self.dt, cfg.substeps, cfg.max_steps, cfg.accel_max, cfg.angular_accel_max,
+            self.speed_cap)
+        p[[K.P_RADIUS, K.P_RANGE, K.P_GROUND]] = (cfg.target_radius, cfg.sensors.range,
+                                                  float(cfg.sensors.ground))
+        p[[K.P_XMIN, K.P_XMAX, K.P_YMIN, K.P_YMAX]] = xmin, xmax, ymin, ymax
+        p[[K.P_SX0, K.P_SX1, K.P_SY0, K.P_SY1]] = (*cfg.start_area.x, *cfg.start_area.y)
+        p[[K.P_TX0, K.P_TX1, K.P_TY0, K.P_TY1]] = (*cfg.target_area.x, *cfg.target_area.y)
+        p[[K.P_H0, K.P_H1, K.P_V0, K.P_F0, K.P_F1]] = (*cfg.heading_range, cfg.initial_speed,
+                                                       f0, f1)
+        self.params = p
+        self.rparams = reward_params(cfg.reward)
+        self.times = np.ascontiguousarray(f.time, dtype=np.float64)
+        self.uv, self.grid = flow_arrays(f, cfg.time_mode)
+
+        self.action_space = spaces.Box(
+            low=np.array([-cfg.accel_max, -cfg.angular_accel_max], np.float32),
+            high=np.array([cfg.accel_max, cfg.angular_accel_max], np.float32), dtype=np.float32)
+        # The UAV is inside the domain before a step and moves at most one step's ground
+        # distance (|v| <= cap + accel_max*dt during a step, flow speed <= v_max).
+        reach = (self.speed_cap + cfg.accel_max * self.dt + self.v_max) * self.dt
+        self.d0_max = float(np.float32(1.01 * (math.hypot(xmax - xmin, ymax - ymin) + reach)))
+        low = np.array([-math.pi, -math.pi, 0.0] + [0.0] * N_RAYS, np.float32)
+        high = np.array([math.pi, math.pi, self.d0_max] + [cfg.sensors.range] * N_RAYS,
+                        np.float32)
+        self.observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
+
+        n = self.n
+        self.fs = np.zeros((n, K.F_SIZE))
+        self.ist = np.zeros((n, K.I_SIZE), dtype=np.int64)
+        self.ist[:, K.I_DONE] = 1
+        self.seeds = np.zeros(n, dtype=np.uint64)
+        self.seeded = False
+        self.obs = np.zeros((n, K.OBS_SIZE), dtype=np.float32)
+        self.rew = np.zeros(n)
+        self.terminated = np.zeros(n, dtype=bool)
+        self.truncated = np.zeros(n, dtype=bool)
+        self.ended = np.zeros(n, dtype=bool)
+        self.reset_now = np.zeros(n, dtype=bool)
+        self.terms = np.zeros((n, N_TERMS))
+
+    # -- episodes ---------------------------------------------------------------
+    def reset(self, mask: np.ndarray, seeds: Sequence[int] | None,
+              overrides: Mapping[str, Any] | None = None) -> None:
+        """New episodes where ``mask``: with ``seeds`` (one per masked env) they restart
+        their streams at episode 0, else each moves on to its next episode."""
+        idx = np.flatnonzero(mask)
+        unknown = set(overrides or {}) - set(OVERRIDES)
+        if unknown:
+            raise UavflowError(f"unknown reset option(s) {sorted(unknown)}; "
+                               f"known: {list(OVERRIDES)} (and reset_mask for the vector env)")
+        if seeds is not None:
+            self.seeds[idx] = [K.seed_to_u64(s) for s in seeds]
+            self.ist[idx, K.I_EPISODE] = 0
+        else:
+            self.ist[idx, K.I_EPISODE] += 1
+        K.reset_envs(mask, True, self.fs, self.ist, self.seeds, self.params, self.times,
+                     self.rects, self.circles, self.obs)
+        if overrides:
+            self._override(idx, overrides)
+            K.reset_envs(mask, False, self.fs, self.ist, self.seeds, self.params, self.times,
+                         self.rects, self.circles, self.obs)
+
+    def _override(self, idx: np.ndarray, overrides: Mapping[str, Any]) -> None:
+        m = idx.size
+        if "start" in overrides:
+            xy = np.broadcast_to(np.asarray(overrides["start"], float), (m, 2))
+            self.fs[idx, K.F_X], self.fs[idx, K.F_Y] = xy[:, 0], xy[:, 1]
+        if "target" in overrides:
+            xy = np.broadcast_to(np.asarray(overrides["target"], float), (m, 2))
+            self.fs[idx, K.F_TX], self.fs[idx, K.F_TY] = xy[:, 0], xy[:, 1]
+        if "heading" in overrides:
+            th = np.broadcast_to(np.asarray(overrides["heading"], float), (m,))
+            v0 = self.config.initial_speed
+            self.fs[idx, K.F_TH] = (th + np.pi) % (2 * np.pi) - np.pi
+            self.fs[idx, K.F_VX], self.fs[idx, K.F_VY] = v0 * np.cos(th), v0 * np.sin(th)
+        if "frame" in overrides:
+            fr = np.broadcast_to(np.asarray(overrides["frame"], np.int64), (m,))
+            if np.any((fr < 0) | (fr >= self.flow.nt)):
+                raise UavflowError(f"frame must be in [0, {self.flow.nt})")
+            self.ist[idx, K.I_FRAME] = fr
+            self.fs[idx, K.F_T] = self.times[fr]
+        xmin, xmax, ymin, ymax = self.flow.bounds
+        for col in ((K.F_X, K.F_Y), (K.F_TX, K.F_TY)):
+            x, y = self.fs[idx, col[0]], self.fs[idx, col[1]]
+            if np.any((x < xmin) | (x > xmax) | (y < ymin) | (y > ymax)):
+                raise UavflowError("start and target must lie inside the flow domain")
+
+    def step(self, actions: np.ndarray) -> None:
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.n, 2):
+            a = a.reshape(self.n, 2)
+        if not np.isfinite(a).all():
+            raise UavflowError("actions must be finite (got NaN or inf)")
+        K.step_envs(a, self.fs, self.ist, self.seeds, self.params, self.rparams, self.times,
+                    self.uv, self.grid, self.rects, self.circles, self.obs, self.rew,
+                    self.terminated, self.truncated, self.ended, self.reset_now, self.terms)
+
+    # -- facts for infos -----------------------------------------------------------
+    def episode_stats(self) -> dict[str, np.ndarray]:
+        """Per-env statistics of the current (or just ended) episode."""
+        return {
+            "outcome": self.ist[:, K.I_OUTCOME].astype(np.int8),
+            "episode_return": self.fs[:, K.F_RET].copy(),
+            "episode_length": self.ist[:, K.I_STEPS].copy(),
+            "energy": self.fs[:, K.F_ENERGY].copy(),
+            "path_length": self.fs[:, K.F_PATH].copy(),
+            "flight_time": self.ist[:, K.I_STEPS] * self.dt,
+        }
+
+    def start_facts(self) -> dict[str, np.ndarray]:
+        """How each env's current episode started (its draws)."""
+        return {
+            "episode_index": self.ist[:, K.I_EPISODE].copy(),
+            "start_frame": self.ist[:, K.I_FRAME].copy(),
+            "start": self.fs[:, [K.F_X, K.F_Y]].copy(),
+            "target": self.fs[:, [K.F_TX, K.F_TY]].copy(),
+        }
+
+    def reward_terms(self) -> dict[str, np.ndarray]:
+        return {name: self.terms[:, k].copy() for k, name in enumerate(TERMS)}

@@ -1,0 +1,238 @@
+"""The fused step of N urban-navigation environments, and the state it works on.
+
+One ``@njit`` loop over the environments does everything a step needs, with no
+numpy temporaries: NEXT_STEP autoreset of the environments that ended on the
+previous step, RK4 with the flow sampled at every stage, the speed cap, the
+range finders, the reward terms, the outcome and the episode statistics. The
+single environment runs the same kernel with N = 1, so single and batched
+environments agree step for step, bit for bit.
+
+Random draws come from a counter-based generator: draw ``j`` of episode ``e`` of
+an environment seeded ``s`` is ``splitmix64(s, e, j)`` mapped to [0, 1). An
+environment's episodes therefore depend only on its seed and episode index,
+never on what other environments do, which is what lets sub-environment i of a
+vector env reproduce the single env seeded with i's seed across autoresets.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from uavflow.envs.dynamics import advance, flow_velocity, wrap_angle
+from uavflow.envs.reward import (
+    N_TERMS,
+    R_CRASH,
+    R_ENERGY_AUTHORS,
+    R_OOB,
+    R_SUCCESS,
+    R_TIMEOUT,
+    step_terms,
+)
+from uavflow.envs.sensors import N_RAYS, RAY_ANGLES, cast_fan, cast_ray, inside_shape
+
+OBS_SIZE = 3 + N_RAYS
+
+#: Outcome codes (``info["outcome"]`` of the vector env; 0 = still running).
+OUTCOMES = ("running", "success", "crash", "out_of_bounds", "timeout")
+RUNNING, SUCCESS, CRASH, OUT_OF_BOUNDS, TIMEOUT = range(5)
+#: Code -> name of the outcomes an episode can end with.
+OUTCOME_CODES = {code: name for code, name in enumerate(OUTCOMES) if code}
+
+# Float state columns.
+(F_X, F_Y, F_TH, F_VX, F_VY, F_OM, F_T, F_TX, F_TY, F_D, F_RET, F_ENERGY, F_PATH) = range(13)
+F_SIZE = 13
+# Integer state columns.
+I_STEPS, I_EPISODE, I_DONE, I_FRAME, I_OUTCOME = range(5)
+I_SIZE = 5
+# Environment parameter vector.
+(P_DT, P_SUB, P_MAX_STEPS, P_AMAX, P_WMAX, P_CAP, P_RADIUS, P_RANGE, P_GROUND, P_XMIN, P_XMAX,
+ P_YMIN, P_YMAX, P_SX0, P_SX1, P_SY0, P_SY1, P_TX0, P_TX1, P_TY0, P_TY1, P_H0, P_H1, P_V0,
+ P_F0, P_F1) = range(26)
+P_SIZE = 26
+N_DRAWS = 6  # start x, start y, target x, target y, heading, start frame
+
+_M64 = (1 << 64) - 1
+_RAY_COS = np.cos(RAY_ANGLES)
+_RAY_SIN = np.sin(RAY_ANGLES)
+_RAY_COS[N_RAYS // 2], _RAY_SIN[N_RAYS // 2] = 1.0, 0.0
+
+
+def seed_to_u64(seed: int) -> np.uint64:
+    """A Python int seed (any size, >= 0) as the uint64 the generator uses."""
+    return np.uint64(int(seed) & _M64)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _splitmix(z: np.uint64) -> np.uint64:
+    z = z + np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(cache=True, error_model="numpy")
+def uniform(seed: np.uint64, episode: int, draw: int) -> float:
+    """Counter-based uniform in [0, 1) for (seed, episode, draw)."""
+    z = _splitmix(_splitmix(_splitmix(seed) ^ np.uint64(episode)) ^ np.uint64(draw))
+    return float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _norm(x: float, y: float) -> float:
+    return math.sqrt(x * x + y * y)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _observe(fs: np.ndarray, i: int, p: np.ndarray, rects: np.ndarray, circles: np.ndarray,
+             rays: np.ndarray, obs: np.ndarray) -> None:
+    x, y, th = fs[i, F_X], fs[i, F_Y], fs[i, F_TH]
+    cast_fan(x, y, th, rects, circles, p[P_GROUND] != 0.0, p[P_YMIN], p[P_RANGE], _RAY_COS,
+             _RAY_SIN, rays)
+    ex, ey = fs[i, F_TX] - x, fs[i, F_TY] - y
+    obs[i, 0] = th
+    obs[i, 1] = wrap_angle(math.atan2(ey, ex) - th)
+    obs[i, 2] = fs[i, F_D]
+    for k in range(N_RAYS):
+        obs[i, 3 + k] = rays[k]
+
+
+@njit(cache=True, error_model="numpy")
+def _reset_one(i: int, fs: np.ndarray, ist: np.ndarray, seeds: np.ndarray, p: np.ndarray,
+               times: np.ndarray) -> None:
+    s, e = seeds[i], ist[i, I_EPISODE]
+    u = (uniform(s, e, 0), uniform(s, e, 1), uniform(s, e, 2), uniform(s, e, 3),
+         uniform(s, e, 4), uniform(s, e, 5))
+    f0, f1 = int(p[P_F0]), int(p[P_F1])
+    frame = f0 + min(int(u[5] * (f1 - f0)), f1 - f0 - 1)
+    th = p[P_H0] + u[4] * (p[P_H1] - p[P_H0])
+    fs[i, F_X] = p[P_SX0] + u[0] * (p[P_SX1] - p[P_SX0])
+    fs[i, F_Y] = p[P_SY0] + u[1] * (p[P_SY1] - p[P_SY0])
+    fs[i, F_TX] = p[P_TX0] + u[2] * (p[P_TX1] - p[P_TX0])
+    fs[i, F_TY] = p[P_TY0] + u[3] * (p[P_TY1] - p[P_TY0])
+    fs[i, F_TH] = wrap_angle(th)
+    fs[i, F_VX] = p[P_V0] * math.cos(th)
+    fs[i, F_VY] = p[P_V0] * math.sin(th)
+    fs[i, F_OM] = 0.0
+    fs[i, F_T] = times[frame]
+    fs[i, F_RET] = 0.0
+    fs[i, F_ENERGY] = 0.0
+    fs[i, F_PATH] = 0.0
+    ist[i, I_STEPS] = 0
+    ist[i, I_DONE] = 0
+    ist[i, I_FRAME] = frame
+    ist[i, I_OUTCOME] = RUNNING
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _begin(i: int, draw: bool, fs: np.ndarray, ist: np.ndarray, seeds: np.ndarray,
+           p: np.ndarray, times: np.ndarray, rects: np.ndarray, circles: np.ndarray,
+           rays: np.ndarray, obs: np.ndarray) -> None:
+    if draw:
+        _reset_one(i, fs, ist, seeds, p, times)
+    fs[i, F_D] = _norm(fs[i, F_TX] - fs[i, F_X], fs[i, F_TY] - fs[i, F_Y])
+    _observe(fs, i, p, rects, circles, rays, obs)
+
+
+@njit(cache=True, error_model="numpy")
+def reset_envs(mask: np.ndarray, draw: bool, fs: np.ndarray, ist: np.ndarray,
+               seeds: np.ndarray, p: np.ndarray, times: np.ndarray, rects: np.ndarray,
+               circles: np.ndarray, obs: np.ndarray) -> None:
+    """Start a new episode where ``mask`` (drawn from (seed, episode) when ``draw``, else
+    from the state as it stands) and write its first observation."""
+    rays = np.empty(N_RAYS)
+    for i in range(fs.shape[0]):
+        if mask[i]:
+            _begin(i, draw, fs, ist, seeds, p, times, rects, circles, rays, obs)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _finish(i: int, s: tuple[float, ...], t: float, a: float, wd: float, fs: np.ndarray,
+            ist: np.ndarray, p: np.ndarray, rp: np.ndarray, uv: np.ndarray, grid: np.ndarray,
+            rects: np.ndarray, circles: np.ndarray, rays: np.ndarray, obs: np.ndarray,
+            rew: np.ndarray, terminated: np.ndarray, truncated: np.ndarray, ended: np.ndarray,
+            terms: np.ndarray, xmin: float, xmax: float, ymin: float, ymax: float) -> None:
+    """After the dynamics of env i: observation, reward, outcome, episode statistics."""
+    dt = p[P_DT]
+    x0, y0 = fs[i, F_X], fs[i, F_Y]
+    x, y, vx, vy = s[0], s[1], s[3], s[4]
+    fs[i, F_X], fs[i, F_Y], fs[i, F_TH] = x, y, wrap_angle(s[2])
+    fs[i, F_VX], fs[i, F_VY], fs[i, F_OM], fs[i, F_T] = vx, vy, s[5], t
+    d_prev = fs[i, F_D]
+    d = _norm(fs[i, F_TX] - x, fs[i, F_TY] - y)
+    fs[i, F_D] = d
+    _observe(fs, i, p, rects, circles, rays, obs)
+
+    if rp[R_ENERGY_AUTHORS] != 0.0:
+        fu, fv = flow_velocity(uv, grid, x, y, t)
+        v_prop = _norm(vx - fu, vy - fv)
+    else:
+        v_prop = _norm(vx, vy)
+    step_terms(rp, d_prev, d, rays, RAY_ANGLES, a, wd, v_prop, terms[i])
+
+    seg = _norm(x - x0, y - y0)
+    steps = ist[i, I_STEPS] + 1
+    ist[i, I_STEPS] = steps
+    if seg > 0.0:
+        hit = cast_ray(x0, y0, (x - x0) / seg, (y - y0) / seg, rects, circles, False, 0.0,
+                       np.inf) <= seg
+    else:
+        hit = inside_shape(x, y, rects, circles)
+    outcome = RUNNING
+    if hit:
+        outcome, bonus = CRASH, rp[R_CRASH]
+    elif x < xmin or x > xmax or y < ymin or y > ymax:
+        outcome, bonus = OUT_OF_BOUNDS, rp[R_OOB]
+    elif d <= p[P_RADIUS]:
+        outcome, bonus = SUCCESS, rp[R_SUCCESS]
+    elif steps >= p[P_MAX_STEPS]:
+        outcome, bonus = TIMEOUT, rp[R_TIMEOUT]
+    else:
+        bonus = 0.0
+    terms[i, N_TERMS - 1] = bonus
+    r = 0.0
+    for k in range(N_TERMS):
+        r += terms[i, k]
+    rew[i] = r
+    fs[i, F_RET] += r
+    fs[i, F_ENERGY] += v_prop * dt
+    fs[i, F_PATH] += seg
+    if outcome != RUNNING:
+        ist[i, I_DONE] = 1
+        ist[i, I_OUTCOME] = outcome
+        ended[i] = True
+        terminated[i] = outcome != TIMEOUT
+        truncated[i] = outcome == TIMEOUT
+
+
+@njit(cache=True, error_model="numpy")
+def step_envs(actions: np.ndarray, fs: np.ndarray, ist: np.ndarray, seeds: np.ndarray,
+              p: np.ndarray, rp: np.ndarray, times: np.ndarray, uv: np.ndarray, grid: np.ndarray,
+              rects: np.ndarray, circles: np.ndarray, obs: np.ndarray, rew: np.ndarray,
+              terminated: np.ndarray, truncated: np.ndarray, ended: np.ndarray,
+              reset_now: np.ndarray, terms: np.ndarray) -> None:
+    """Advance every environment one step (NEXT_STEP autoreset for those that had ended)."""
+    rays = np.empty(N_RAYS)
+    dt, sub, cap = p[P_DT], int(p[P_SUB]), p[P_CAP]
+    amax, wmax = p[P_AMAX], p[P_WMAX]
+    xmin, xmax, ymin, ymax = p[P_XMIN], p[P_XMAX], p[P_YMIN], p[P_YMAX]
+    for i in range(fs.shape[0]):
+        terminated[i] = False
+        truncated[i] = False
+        ended[i] = False
+        reset_now[i] = ist[i, I_DONE] != 0
+        if reset_now[i]:
+            ist[i, I_EPISODE] += 1
+            _begin(i, True, fs, ist, seeds, p, times, rects, circles, rays, obs)
+            rew[i] = 0.0
+            for k in range(N_TERMS):
+                terms[i, k] = 0.0
+            continue
+        a = min(max(actions[i, 0], -amax), amax)
+        wd = min(max(actions[i, 1], -wmax), wmax)
+        s = advance(fs[i, F_X], fs[i, F_Y], fs[i, F_TH], fs[i, F_VX], fs[i, F_VY], fs[i, F_OM],
+                    a, wd, fs[i, F_T], dt, sub, cap, uv, grid)
+        _finish(i, s, fs[i, F_T] + dt, a, wd, fs, ist, p, rp, uv, grid, rects, circles, rays,
+                obs, rew, terminated, truncated, ended, terms, xmin, xmax, ymin, ymax)

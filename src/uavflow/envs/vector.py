@@ -1,0 +1,121 @@
+"""N urban navigation environments stepped together by one compiled kernel."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from uavflow.envs.config import EnvConfig
+from uavflow.envs.core import EnvCore, FlowLike
+from uavflow.envs.kernel import OUTCOME_CODES
+from uavflow.errors import UavflowError
+
+__all__ = ["OUTCOME_CODES", "UrbanFlowVectorEnv"]
+
+
+class UrbanFlowVectorEnv(VectorEnv):
+    """``num_envs`` copies of :class:`~uavflow.envs.urban.UrbanFlowEnv` in one batch.
+
+    Same flow, config, spaces, dynamics and reward as the single env (it runs the
+    same kernel); no Python loop over environments on the step path.
+
+    - Autoreset: NEXT_STEP (``metadata["autoreset_mode"]``). The step after an
+      environment ends resets it: that step ignores its action and returns the
+      first observation of the new episode with reward 0 and
+      ``terminated = truncated = False``.
+    - Seeding: ``reset(seed=s)`` seeds sub-env i with ``s + i`` (a list gives one
+      seed per sub-env); sub-env i then produces exactly the observations,
+      rewards and outcomes of ``UrbanFlowEnv`` after ``reset(seed=s + i)``,
+      followed by plain ``reset()`` calls at each episode end.
+    - ``reset(options=...)``: ``reset_mask`` (bool array, which sub-envs to reset;
+      the others keep running) and the single env's episode overrides ``start``,
+      ``target``, ``heading``, ``frame``, broadcast over the reset sub-envs.
+    - Infos follow Gymnasium's vector convention (array per key, ``"_key"`` mask):
+      every step ``reward_terms`` (dict term -> (N,) array; mask: stepped, not
+      reset); on the steps an episode ends ``outcome`` (int8 codes, see
+      :data:`OUTCOME_CODES`: 1 success, 2 crash, 3 out_of_bounds, 4 timeout),
+      ``episode_return``, ``episode_length``, ``energy``, ``path_length``,
+      ``flight_time`` (masked by "ended now"); on reset (and autoreset) steps
+      ``episode_index``, ``start_frame``, ``target`` (masked by "reset now").
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
+    #: Outcome code -> name, read by the agents.
+    outcome_names: ClassVar[dict[int, str]] = OUTCOME_CODES
+
+    def __init__(self, num_envs: int, flow: FlowLike = None,
+                 config: EnvConfig | dict | str | None = None,
+                 render_mode: str | None = None) -> None:
+        if render_mode is not None:
+            raise UavflowError(f"UrbanFlowVectorEnv has no render modes, got {render_mode!r}")
+        self.core = EnvCore(num_envs, flow, config)
+        self.num_envs = self.core.n
+        self.config = self.core.config
+        self.flow = self.core.flow
+        self.single_action_space = self.core.action_space
+        self.single_observation_space = self.core.observation_space
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.render_mode = None
+        self._started = False
+
+    def reset(self, *, seed: int | list[int] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        core, n = self.core, self.num_envs
+        options = dict(options or {})
+        mask = np.asarray(options.pop("reset_mask", np.ones(n, dtype=bool)), dtype=bool)
+        if mask.shape != (n,):
+            raise UavflowError(f"reset_mask must have shape ({n},), got {mask.shape}")
+        if isinstance(seed, int | np.integer):
+            seed = [int(seed) + i for i in range(n)]
+        if seed is not None:
+            if len(seed) != n:
+                raise UavflowError(f"need {n} seeds, got {len(seed)}")
+            self._np_random, _ = seeding.np_random(int(seed[0]))
+            seeds = [int(s) for s, m in zip(seed, mask, strict=True) if m]
+        elif not core.seeded:
+            rng, _ = seeding.np_random(None)
+            seeds = [int(s) for s in rng.integers(2**63, size=int(mask.sum()))]
+        else:
+            seeds = None
+        if not core.seeded and not mask.all():
+            raise UavflowError("the first reset must reset every sub-environment")
+        core.reset(mask, seeds, options)
+        core.seeded = True
+        self._started = True
+        return core.obs.copy(), self._start_info(mask)
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                 np.ndarray, dict[str, Any]]:
+        if not self._started:
+            raise UavflowError("step() called before reset()")
+        core = self.core
+        core.step(actions)
+        stepped = ~core.reset_now
+        terms = core.reward_terms()
+        info: dict[str, Any] = {
+            "reward_terms": {**terms, **{f"_{k}": stepped for k in terms}},
+            "_reward_terms": stepped,
+        }
+        if core.ended.any():
+            ended = core.ended.copy()
+            for k, v in core.episode_stats().items():
+                info[k] = np.where(ended, v, np.zeros((), v.dtype))
+                info[f"_{k}"] = ended
+        if core.reset_now.any():
+            info.update(self._start_info(core.reset_now.copy()))
+        return (core.obs.copy(), core.rew.copy(), core.terminated.copy(),
+                core.truncated.copy(), info)
+
+    def _start_info(self, mask: np.ndarray) -> dict[str, Any]:
+        info: dict[str, Any] = {}
+        for k, v in self.core.start_facts().items():
+            info[k] = v
+            info[f"_{k}"] = mask
+        return info
