@@ -15,6 +15,7 @@ from uavflow.errors import UavflowError
 
 # Command modules register themselves on import (order = order in --help).
 from uavflow.cli import flow as _flow  # noqa: E402,F401  isort: skip
+from uavflow.cli import train as _train  # noqa: E402,F401  isort: skip
 from uavflow.cli import ingest as _ingest  # noqa: E402,F401  isort: skip
 
 

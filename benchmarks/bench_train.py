@@ -1,0 +1,144 @@
+"""Training throughput (env steps/s) of our three agents and of sb3-contrib's RecurrentPPO.
+
+All on the urban env (default env preset) over the same flow, in one process. Our agents
+train whole iterations (collect + update) after one warm-up iteration (JIT compilation),
+round-robin with sb3-contrib's RecurrentPPO (one SB3 update per round), with 1 torch thread
+(and then 2, to justify the choice). Env steps / wall-clock seconds. The machine is
+shared, so figures are noisy; the script never asserts on them.
+
+    .venv/bin/python benchmarks/bench_train.py [--flow FILE] [--rounds 7] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uavflow.agents import agent_preset, make_agent
+from uavflow.envs import EnvConfig, UrbanFlowEnv, UrbanFlowVectorEnv
+from uavflow.flow.dataset import open_flow
+
+
+def make_ours(algo: str, preset: str, flow, env_config):
+    config = agent_preset(algo, preset)
+    if algo == "td3":  # same per-step cost, shorter iterations so rounds stay short
+        config = config.model_copy(update={"iteration_steps": 1000})
+    agent = make_agent(config, UrbanFlowVectorEnv(config.num_envs, flow, env_config), seed=0)
+    agent.train_iteration()  # warm-up: numba compilation, allocator
+    if algo == "td3":  # measure with learning on, as in the bulk of a run
+        agent.env_steps = max(agent.env_steps, config.learning_starts)
+    return agent
+
+
+def bench_ours(agents: dict, rounds: int) -> list[dict]:
+    """Round-robin: each round trains one iteration of every agent, so load drifts on the
+    shared machine hit all agents alike; report the median steps/s over rounds."""
+    rates: dict = {key: [] for key in agents}
+    for _ in range(rounds):
+        for key, (agent, threads) in agents.items():
+            torch.set_num_threads(threads)
+            steps, t0 = agent.env_steps, time.perf_counter()
+            agent.train_iteration()
+            rates[key].append((agent.env_steps - steps) / (time.perf_counter() - t0))
+    rows = []
+    for (algo, preset, threads), r in rates.items():
+        agent = agents[(algo, preset, threads)][0]
+        name = algo if algo.startswith("sb3") else f"uavflow {algo}"
+        rows.append({"agent": name, "preset": preset, "threads": threads,
+                     "envs": agent.env.num_envs, "steps_per_iteration": agent.steps_per_iteration,
+                     "steps_per_s": float(np.median(r)), "min": min(r), "max": max(r)})
+    return rows
+
+
+class RecurrentPPOIterations:
+    """sb3-contrib's RecurrentPPO with the paper-sized net (64-32 MLPs, LSTM 16), the same
+    batch, minibatch, epochs and lr as our ``default`` preset, on the same env (16 single
+    envs in a DummyVecEnv, the usual SB3 setup). ``train_iteration`` = one SB3 update."""
+
+    def __init__(self, flow, env_config, n_envs: int = 16) -> None:
+        from sb3_contrib import RecurrentPPO
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        ours = agent_preset("ppo-lstm", "default")
+        vec = DummyVecEnv([lambda: UrbanFlowEnv(flow, env_config) for _ in range(n_envs)])
+        self.steps_per_iteration = ours.steps_per_update
+        self.model = RecurrentPPO(
+            "MlpLstmPolicy", vec, n_steps=self.steps_per_iteration // n_envs,
+            batch_size=ours.minibatch_size, n_epochs=ours.epochs, learning_rate=ours.lr,
+            gamma=ours.gamma, gae_lambda=ours.gae_lambda, clip_range=ours.clip, seed=0,
+            device="cpu", verbose=0, policy_kwargs={"lstm_hidden_size": 16, "net_arch": [64, 32]})
+        self.env = vec
+        self.env_steps = 0
+        self.train_iteration()
+
+    def train_iteration(self) -> None:
+        self.model.learn(self.steps_per_iteration, reset_num_timesteps=False)
+        self.env_steps = self.model.num_timesteps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--flow", type=Path, help="flow file (default: the built-in one)")
+    parser.add_argument("--rounds", type=int, default=7, help="interleaved rounds")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/train.md"))
+    parser.add_argument("--skip-sb3", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    if args.flow is None:
+        from uavflow.flow.builtin import default_flow_path
+
+        args.flow = default_flow_path("train")
+    flow = open_flow(args.flow)
+    env_config = EnvConfig.preset("default")
+    agents = {}
+    for algo, preset in (("ppo", "default"), ("ppo-lstm", "default"), ("td3", "default"),
+                         ("ppo", "paper"), ("ppo-lstm", "paper")):
+        agents[(algo, preset, 1)] = (make_ours(algo, preset, flow, env_config), 1)
+    if not args.skip_sb3:
+        agents[("sb3-contrib RecurrentPPO", "default", 1)] = (
+            RecurrentPPOIterations(flow, env_config), 1)
+    rows = bench_ours(agents, args.rounds)
+    torch.set_num_threads(2)  # the same two agents with 2 threads, in their own rounds
+    two = {(algo, "default", 2): (make_ours(algo, "default", flow, env_config), 2)
+           for algo in ("ppo", "ppo-lstm")}
+    rows += bench_ours(two, max(2, args.rounds // 3))
+    torch.set_num_threads(1)
+    for row in rows:
+        print(row, flush=True)
+    by = {(r["agent"], r["preset"], r["threads"]): r["steps_per_s"] for r in rows}
+    lstm, ppo = by[("uavflow ppo-lstm", "default", 1)], by[("uavflow ppo", "default", 1)]
+    lstm_p, ppo_p = by[("uavflow ppo-lstm", "paper", 1)], by[("uavflow ppo", "paper", 1)]
+    lines = [
+        "# Training throughput (env steps/s)", "",
+        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.node()}, {platform.processor() or ''}"
+        f" torch {torch.__version__}; flow `{args.flow.name}`; env preset `default`. "
+        f"Median of {args.rounds} interleaved rounds of one training iteration (collect + "
+        "update) per agent; min/max show the noise of the shared 2-core machine.", "",
+        "Command: `.venv/bin/python benchmarks/bench_train.py`", "",
+        "| agent | preset | torch threads | envs | steps/iteration | steps/s (median) "
+        "| min | max |", "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['agent']} | {r['preset']} | {r['threads']} | {r['envs']} | "
+                     f"{r['steps_per_iteration']:,} | {r['steps_per_s']:,.0f} | "
+                     f"{r['min']:,.0f} | {r['max']:,.0f} |")
+    lines += ["", f"PPO+LSTM / PPO: {lstm / ppo:.2f} (default presets), {lstm_p / ppo_p:.2f} "
+              "(paper presets); target >= 0.5"]
+    if ("sb3-contrib RecurrentPPO", "default", 1) in by:
+        ratio = lstm / by[("sb3-contrib RecurrentPPO", "default", 1)]
+        lines.append(f"PPO+LSTM / RecurrentPPO: {ratio:.1f}x (target >= 10x)")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    from uavflow.io import atomic_write_text
+
+    atomic_write_text(args.out, "\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

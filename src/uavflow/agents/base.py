@@ -1,0 +1,223 @@
+"""What the three agents share: action scaling, Gaussian helpers, RNG state, the policy wrapper
+used for evaluation, and the evaluation loop itself."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from uavflow.agents.normalizer import RunningNormalizer
+from uavflow.agents.rollout import Collector, Episode, EpisodeTracker, outcome_names, summarize
+
+LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+
+class ActionScaler:
+    """Maps unit actions in [-1, 1] to the env's Box bounds."""
+
+    def __init__(self, space: gym.spaces.Box) -> None:
+        if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+            raise ValueError(f"the agents need a 1-D Box action space, got {space}")
+        if not (np.isfinite(space.low).all() and np.isfinite(space.high).all()):
+            raise ValueError("the action space must be bounded")
+        self.low = space.low.astype(np.float64)
+        self.high = space.high.astype(np.float64)
+
+    @property
+    def dim(self) -> int:
+        return self.low.size
+
+    def __call__(self, unit: np.ndarray) -> np.ndarray:
+        u = np.clip(np.asarray(unit, dtype=np.float64), -1.0, 1.0)
+        return (self.low + 0.5 * (u + 1.0) * (self.high - self.low)).astype(np.float32)
+
+
+def gaussian_logp(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Log density of a diagonal Gaussian, summed over the last axis."""
+    z = (x - mean) / std
+    return (-0.5 * z * z - std.log() - LOG_SQRT_2PI).sum(-1)
+
+
+def gaussian_entropy(std: torch.Tensor) -> torch.Tensor:
+    return (0.5 + LOG_SQRT_2PI + std.log()).sum(-1)
+
+
+def init_linear(layer: nn.Linear, gain: float) -> nn.Linear:
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+def rng_state(gen: torch.Generator, np_rng: np.random.Generator) -> dict[str, Any]:
+    """Every RNG the agents draw from (torch global included, for safety)."""
+    return {"torch_generator": gen.get_state(), "torch_global": torch.get_rng_state(),
+            "numpy": np_rng.bit_generator.state}
+
+
+def load_rng_state(state: dict[str, Any], gen: torch.Generator, np_rng: np.random.Generator):
+    gen.set_state(state["torch_generator"])
+    torch.set_rng_state(state["torch_global"])
+    np_rng.bit_generator.state = state["numpy"]
+
+
+class EpisodeWindow:
+    """The last ``size`` training episodes, for rolling return and success rate."""
+
+    def __init__(self, names: dict[int, str], size: int = 100) -> None:
+        self.names = names
+        self.episodes: deque[Episode] = deque(maxlen=size)
+
+    def extend(self, episodes: list[Episode]) -> None:
+        self.episodes.extend(episodes)
+
+    def stats(self) -> dict[str, float]:
+        return {f"rolling_{k}": v for k, v in summarize(list(self.episodes), self.names).items()}
+
+    def state_dict(self) -> dict:
+        return {"episodes": [(e.ret, e.length, e.outcome) for e in self.episodes]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.episodes.clear()
+        self.episodes.extend(Episode(float(r), int(n), int(c)) for r, n, c in state["episodes"])
+
+
+class Policy:
+    """A trained policy for evaluation: normalises observations and carries recurrent state.
+
+    Usage with a NEXT_STEP-autoreset vector env::
+
+        policy.reset(env.num_envs)
+        obs, _ = env.reset(seed=0)
+        while ...:
+            obs, reward, terminated, truncated, info = env.step(policy.act(obs))
+            policy.observe(reward, terminated, truncated)
+
+    ``observe`` is what feeds the previous reward to the LSTM and clears its state when a
+    sub-env starts a new episode; it is harmless (and still correct) for memoryless policies.
+    With a single (non-vector) env, call ``reset(1)`` after every ``env.reset()``.
+    """
+
+    def __init__(
+        self,
+        step_fn: Callable[..., tuple[torch.Tensor, torch.Tensor, Any]],
+        normalizer: RunningNormalizer,
+        scaler: ActionScaler,
+        reward_scale: float = 1.0,
+        init_state: Callable[[int], Any] | None = None,
+        seed: int = 0,
+    ) -> None:
+        self._step_fn = step_fn
+        self.normalizer = normalizer
+        self.scaler = scaler
+        self.reward_scale = reward_scale
+        self._init_state = init_state
+        self._gen = torch.Generator().manual_seed(seed)
+        self.recurrent = init_state is not None
+        self.reset(1)
+
+    def reset(self, num_envs: int = 1) -> None:
+        """Forget everything: call after ``env.reset()``."""
+        self.num_envs = num_envs
+        self.tracker = EpisodeTracker(num_envs)
+        self.prev_action = torch.zeros(num_envs, self.scaler.dim)
+        self.prev_reward = torch.zeros(num_envs)
+        self.state = self._init_state(num_envs) if self._init_state else None
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """Actions in env units, shape (num_envs, act_dim), for observations (num_envs, obs_dim)."""
+        obs_t = torch.from_numpy(self.normalizer(np.asarray(obs).reshape(self.num_envs, -1)))
+        start = torch.from_numpy(self.tracker.episode_start)
+        self.prev_action[start] = 0.0
+        self.prev_reward[start] = 0.0
+        mean, std, self.state = self._step_fn(
+            obs_t, self.prev_action, self.prev_reward, self.state, start
+        )
+        # The distribution of this step's action, in unit actions (read by uavflow.evaluate).
+        self.last_mean, self.last_std = mean.numpy().copy(), std.expand_as(mean).numpy().copy()
+        unit = mean if deterministic else mean + std * torch.randn(mean.shape, generator=self._gen)
+        unit = unit.clamp(-1.0, 1.0)
+        self.prev_action = unit
+        return self.scaler(unit.numpy())
+
+    def observe(self, reward, terminated, truncated) -> None:
+        """Feed back what the env returned for the last ``act``."""
+        self.prev_reward = torch.as_tensor(np.asarray(reward, np.float32) * self.reward_scale)
+        self.tracker.advance(np.asarray(terminated, bool), np.asarray(truncated, bool))
+
+
+def evaluate(
+    policy: Policy, env: gym.vector.VectorEnv, episodes: int, seed: int,
+    deterministic: bool = True,
+) -> dict[str, float]:
+    """Mean return, length and outcome rates over ``episodes`` episodes.
+
+    Unbiased on a vector env: only each sub-env's first episode after a seeded reset counts
+    (rounds of ``num_envs`` episodes with seeds ``seed, seed + 1, ...``), so short episodes are
+    not over-represented.
+    """
+    collected: list[Episode] = []
+    collector = Collector(env)
+    for rnd in range(math.ceil(episodes / env.num_envs)):
+        obs = collector.reset(seed + rnd)
+        policy.reset(env.num_envs)
+        finished = np.zeros(env.num_envs, dtype=bool)
+        first: dict[int, Episode] = {}
+        while not finished.all():
+            before = len(collector.episodes)
+            res = collector.step(policy.act(obs, deterministic))
+            policy.observe(res.reward, res.terminated, res.truncated)
+            obs = res.obs
+            done = np.flatnonzero(res.valid & (res.terminated | res.truncated))
+            for i, ep in zip(done, collector.episodes[before:], strict=True):
+                if not finished[i]:
+                    first[int(i)] = ep
+                    finished[i] = True
+        collected.extend(first[i] for i in range(env.num_envs))
+    return summarize(collected[:episodes], outcome_names(env))
+
+
+class Agent:
+    """Interface of the three agents (see :func:`uavflow.agents.make_agent`)."""
+
+    algo: str
+    env_steps: int
+    iteration: int
+
+    def train_iteration(self) -> dict[str, float]:
+        """Collect data and update once; return the iteration's metrics."""
+        raise NotImplementedError
+
+    @property
+    def steps_per_iteration(self) -> int:
+        raise NotImplementedError
+
+    def learn(
+        self, total_steps: int, callback: Callable[[Agent, dict[str, float]], bool] | None = None
+    ) -> None:
+        """Train until ``env_steps >= total_steps`` (whole iterations); stop early when
+        ``callback(agent, metrics)`` returns False."""
+        while self.env_steps < total_steps:
+            metrics = self.train_iteration()
+            if callback is not None and callback(self, metrics) is False:
+                break
+
+    def policy(self, seed: int = 0) -> Policy:
+        raise NotImplementedError
+
+    def state_dict(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        raise NotImplementedError
+
+    def load_policy_state(self, state: dict[str, Any]) -> None:
+        """Load only what acting needs (network, normaliser) from a state dict."""
+        raise NotImplementedError

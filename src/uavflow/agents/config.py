@@ -1,0 +1,174 @@
+"""Agent configurations: frozen pydantic models with the presets ``paper`` and ``default``.
+
+``paper`` is the paper's hyperparameter table (values it does not state take the usual PPO/TD3
+defaults, marked "unstated" below). ``default`` is tuned for the fastest honest path to a high
+success rate on this machine; :data:`DEFAULT_DIFFERENCES` states every difference.
+
+PPO data layout: each update collects ``rollout_steps`` steps from each of ``num_envs``
+parallel episodes (all sub-envs are reset at the start of an update), i.e. ``num_envs``
+episode-length sequences. The paper's "256 episodes per update, minibatches of 128" is
+``num_envs=256, rollout_steps=80`` (80 = the episode limit) and ``minibatch_size=128*80`` steps.
+The table's "30 SGD steps per epoch" contradicts 256/128 = 2 minibatches per epoch; we follow
+batch and minibatch sizes.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, Self
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+PresetName = Literal["paper", "default"]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class _PPOBase(_Frozen):
+    num_envs: int = Field(256, ge=1, description="parallel episodes per update")
+    rollout_steps: int = Field(80, ge=1, description="steps per sub-env per update")
+    minibatch_size: int = Field(10240, ge=1, description="env steps per minibatch (constant)")
+    epochs: int = Field(4, ge=1)
+    lr: float = Field(1e-4, gt=0)
+    anneal_lr: bool = False
+    gamma: float = Field(0.99, gt=0, le=1)
+    gae_lambda: float = Field(0.95, ge=0, le=1)
+    clip: float = Field(0.2, gt=0)
+    value_coef: float = Field(0.5, ge=0, description="c_v (unstated in the paper)")
+    entropy_coef: float = Field(0.0, ge=0, description="c_e (the paper's loss has none)")
+    max_grad_norm: float | None = Field(0.5, gt=0, description="unstated in the paper")
+    normalize_advantages: bool = True
+    reward_scale: float = Field(1.0, gt=0, description="rewards are multiplied by this")
+    obs_norm: bool = Field(True, description="running mean/std normalisation of observations")
+    hidden: tuple[int, int] = (64, 32)
+    init_std: float = Field(0.6, gt=0, description="initial std of the Gaussian (unit actions)")
+    min_std: float = Field(1e-3, gt=0)
+
+    @property
+    def steps_per_update(self) -> int:
+        return self.num_envs * self.rollout_steps
+
+    @model_validator(mode="after")
+    def _check_minibatch(self) -> Self:
+        if self.steps_per_update % self.minibatch_size:
+            raise ValueError(
+                f"minibatch_size {self.minibatch_size} must divide num_envs * rollout_steps "
+                f"= {self.steps_per_update}"
+            )
+        return self
+
+
+class PPOConfig(_PPOBase):
+    """PPO with the PPO+LSTM network minus the LSTM (obs -> 64 tanh -> 32 tanh -> heads)."""
+
+    algo: Literal["ppo"] = "ppo"
+
+    @classmethod
+    def preset(cls, name: PresetName) -> PPOConfig:
+        return cls.model_validate(_preset_values("ppo", name))
+
+
+class PPOLSTMConfig(_PPOBase):
+    """PPO+LSTM as the paper: 64 tanh -> 32 tanh -> LSTM 16 (+ previous action and reward)."""
+
+    algo: Literal["ppo-lstm"] = "ppo-lstm"
+    lstm_hidden: int = Field(16, ge=1)
+    chunk_len: int = Field(80, ge=1, description="BPTT length; the chunk's initial state is stored")
+
+    @model_validator(mode="after")
+    def _check_chunks(self) -> Self:
+        if self.rollout_steps % self.chunk_len or self.minibatch_size % self.chunk_len:
+            raise ValueError(
+                f"chunk_len {self.chunk_len} must divide rollout_steps {self.rollout_steps} "
+                f"and minibatch_size {self.minibatch_size}"
+            )
+        return self
+
+    @classmethod
+    def preset(cls, name: PresetName) -> PPOLSTMConfig:
+        return cls.model_validate(_preset_values("ppo-lstm", name))
+
+
+class TD3Config(_Frozen):
+    """TD3 as the paper: actor/critics 256-128-64-32, ReLU, lr 1e-4 / 1e-3."""
+
+    algo: Literal["td3"] = "td3"
+    num_envs: int = Field(8, ge=1)
+    iteration_steps: int = Field(4000, ge=1, description="env steps per logged iteration")
+    learning_starts: int = Field(10000, ge=0, description="uniform random actions before this")
+    buffer_size: int = Field(1_000_000, ge=1)
+    batch_size: int = Field(256, ge=1)
+    updates_per_step: float = Field(1.0, gt=0, description="gradient steps per env step")
+    lr_actor: float = Field(1e-4, gt=0)
+    lr_critic: float = Field(1e-3, gt=0)
+    gamma: float = Field(0.99, gt=0, le=1)
+    tau: float = Field(0.005, gt=0, le=1)
+    policy_delay: int = Field(2, ge=1)
+    exploration_noise: float = Field(0.1, ge=0, description="std, in units of the action bound")
+    target_noise: float = Field(0.2, ge=0)
+    target_noise_clip: float = Field(0.5, ge=0)
+    reward_scale: float = Field(1.0, gt=0)
+    obs_norm: bool = True
+    hidden: tuple[int, ...] = (256, 128, 64, 32)
+
+    @model_validator(mode="after")
+    def _check_iteration(self) -> Self:
+        if self.iteration_steps % self.num_envs:
+            raise ValueError(
+                f"iteration_steps {self.iteration_steps} must be a multiple of num_envs "
+                f"{self.num_envs}"
+            )
+        return self
+
+    @classmethod
+    def preset(cls, name: PresetName) -> TD3Config:
+        return cls.model_validate(_preset_values("td3", name))
+
+
+AgentConfig = Annotated[PPOLSTMConfig | PPOConfig | TD3Config, Field(discriminator="algo")]
+CONFIG_CLASSES: dict[str, type[PPOConfig | PPOLSTMConfig | TD3Config]] = {
+    "ppo-lstm": PPOLSTMConfig,
+    "ppo": PPOConfig,
+    "td3": TD3Config,
+}
+
+# Every difference of the `default` preset from `paper`, with the reason.
+DEFAULT_DIFFERENCES: dict[str, dict[str, tuple[Any, str]]] = {
+    "ppo-lstm": {
+        "num_envs": (64, "4x more updates per env step: on-policy learning is update-bound"),
+        "minibatch_size": (1280, "4 minibatches of 16 sequences: more gradient steps per batch"),
+        "epochs": (8, "re-use each batch more (clip keeps it safe)"),
+        "lr": (1e-3, "Adam 1e-4 is slow for a net this small"),
+        "reward_scale": (0.1, "terminal rewards of +-50 make value targets ~100"),
+        "entropy_coef": (0.001, "keeps exploring until the target is found reliably"),
+    },
+    "ppo": {
+        "num_envs": (64, "as ppo-lstm"),
+        "minibatch_size": (1280, "as ppo-lstm"),
+        "epochs": (8, "as ppo-lstm"),
+        "lr": (1e-3, "as ppo-lstm"),
+        "reward_scale": (0.1, "as ppo-lstm"),
+        "entropy_coef": (0.001, "as ppo-lstm"),
+    },
+    "td3": {
+        "learning_starts": (2000, "the tiny nets need little warm-up data"),
+        "updates_per_step": (0.25, "4x fewer gradient steps per env step: 4x faster per step"),
+        "reward_scale": (0.1, "as ppo"),
+    },
+}
+
+
+def _preset_values(algo: str, name: PresetName) -> dict[str, Any]:
+    if name == "paper":
+        return {}
+    if name == "default":
+        return {k: v for k, (v, _why) in DEFAULT_DIFFERENCES[algo].items()}
+    raise ValueError(f"unknown preset {name!r} (paper, default)")
+
+
+def agent_preset(algo: str, name: PresetName) -> PPOLSTMConfig | PPOConfig | TD3Config:
+    """The preset ``name`` of the agent ``algo`` ("ppo-lstm", "ppo", "td3")."""
+    if algo not in CONFIG_CLASSES:
+        raise ValueError(f"unknown algo {algo!r} ({', '.join(CONFIG_CLASSES)})")
+    return CONFIG_CLASSES[algo].preset(name)

@@ -1,0 +1,262 @@
+"""PPO with a shared actor-critic MLP (the paper's PPO+LSTM network without the LSTM).
+
+obs -> FC 64 tanh -> FC 32 tanh -> linear heads: mean and std (softplus, state-dependent) of
+each action in unit scale [-1, 1], and the value. Loss = clipped surrogate + c_v * value MSE
+- c_e * entropy, averaged over the valid (non-autoreset) steps of a constant-size minibatch.
+
+:class:`PPOAgent` holds everything recurrent and memoryless PPO share (rollout, GAE, update
+loop, state); :mod:`uavflow.agents.ppo_lstm` only swaps in the network and how a minibatch of
+sequences is evaluated.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from uavflow.agents.base import (
+    ActionScaler,
+    Agent,
+    EpisodeWindow,
+    Policy,
+    gaussian_entropy,
+    gaussian_logp,
+    init_linear,
+    load_rng_state,
+    rng_state,
+)
+from uavflow.agents.buffers import compute_gae
+from uavflow.agents.config import PPOConfig, PPOLSTMConfig
+from uavflow.agents.normalizer import RunningNormalizer
+from uavflow.agents.rollout import Collector, outcome_names, summarize
+
+
+class GaussianHeads(nn.Module):
+    """Linear heads: action mean, action std (softplus + floor) and value."""
+
+    def __init__(self, features: int, act_dim: int, init_std: float, min_std: float) -> None:
+        super().__init__()
+        self.mean = init_linear(nn.Linear(features, act_dim), 0.01)
+        self.std = init_linear(nn.Linear(features, act_dim), 0.01)
+        self.value = init_linear(nn.Linear(features, 1), 1.0)
+        self.min_std = min_std
+        nn.init.constant_(self.std.bias, math.log(math.expm1(init_std - min_std)))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.mean(x), F.softplus(self.std(x)) + self.min_std, self.value(x).squeeze(-1)
+
+
+class Trunk(nn.Module):
+    """obs -> FC h1 tanh -> FC h2 tanh."""
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, int]) -> None:
+        super().__init__()
+        self.fc1 = init_linear(nn.Linear(obs_dim, hidden[0]), math.sqrt(2))
+        self.fc2 = init_linear(nn.Linear(hidden[0], hidden[1]), math.sqrt(2))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.fc2(torch.tanh(self.fc1(obs))))
+
+
+class ActorCriticMLP(nn.Module):
+    def __init__(self, obs_dim: int, act_dim: int, config: PPOConfig) -> None:
+        super().__init__()
+        self.trunk = Trunk(obs_dim, config.hidden)
+        self.heads = GaussianHeads(config.hidden[1], act_dim, config.init_std, config.min_std)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.heads(self.trunk(obs))
+
+
+class PPOAgent(Agent):
+    """Memoryless PPO over a NEXT_STEP-autoreset vector env."""
+
+    algo = "ppo"
+
+    def __init__(self, config: PPOConfig | PPOLSTMConfig, env: gym.vector.VectorEnv,
+                 seed: int) -> None:
+        if env.num_envs != config.num_envs:
+            raise ValueError(f"env has {env.num_envs} sub-envs, config wants {config.num_envs}")
+        self.config = config
+        self.env = env
+        self.scaler = ActionScaler(env.single_action_space)
+        self.obs_dim = int(np.prod(env.single_observation_space.shape))
+        self.act_dim = self.scaler.dim
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.net = self._make_net()
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr, eps=1e-5,
+                                          fused=True)
+        self.normalizer = RunningNormalizer(self.obs_dim, enabled=config.obs_norm)
+        self.gen = torch.Generator().manual_seed(seed)
+        self.np_rng = np.random.default_rng(seed)
+        self.collector = Collector(env)
+        self.names = outcome_names(env)
+        self.window = EpisodeWindow(self.names)
+        self.env_steps = 0
+        self.iteration = 0
+
+    # -- the parts ppo_lstm overrides ------------------------------------------------------
+    def _make_net(self) -> nn.Module:
+        return ActorCriticMLP(self.obs_dim, self.act_dim, self.config)
+
+    def _policy_step(self, obs, prev_action, prev_reward, state, episode_start):
+        mean, std, _value = self.net(obs)
+        return mean, std, None
+
+    def _rollout_step(self, obs: torch.Tensor, t: int) -> tuple[torch.Tensor, ...]:
+        """mean, std, value for the current obs (recurrent agents also advance their state)."""
+        return self.net(obs)
+
+    def _start_rollout(self) -> None:
+        pass
+
+    def _evaluate_minibatch(self, batch: dict[str, torch.Tensor], idx: torch.Tensor):
+        """(mean, std, value, index into the flat arrays) of minibatch ``idx``."""
+        mean, std, value = self.net(batch["obs"][idx])
+        return mean, std, value, idx
+
+    def _minibatches(self) -> tuple[int, int]:
+        """(number of units to permute, units per minibatch): steps for the MLP."""
+        return self.config.steps_per_update, self.config.minibatch_size
+
+    # -- shared --------------------------------------------------------------------------
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.config.steps_per_update
+
+    def policy(self, seed: int = 0) -> Policy:
+        return Policy(self._policy_step, self.normalizer, self.scaler, self.config.reward_scale,
+                      seed=seed)
+
+    def _collect(self) -> dict[str, np.ndarray]:
+        cfg, n, T = self.config, self.config.num_envs, self.config.rollout_steps
+        obs_buf = np.zeros((T, n, self.obs_dim), np.float32)
+        act_buf = np.zeros((T, n, self.act_dim), np.float32)
+        logp_buf, value_buf, reward_buf = (np.zeros((T, n), np.float32) for _ in range(3))
+        term_buf, trunc_buf, valid_buf, start_buf = (np.zeros((T, n), bool) for _ in range(4))
+        obs = self.collector.reset(int(self.np_rng.integers(2**31 - 1)))
+        self._start_rollout()
+        with torch.no_grad():
+            for t in range(T):
+                start_buf[t] = self.collector.episode_start
+                self.normalizer.update(obs)
+                obs_n = self.normalizer(obs)
+                mean, std, value = self._rollout_step(torch.from_numpy(obs_n), t)
+                action = mean + std * torch.randn(mean.shape, generator=self.gen)
+                res = self.collector.step(self.scaler(action.numpy()))
+                self._after_step(action, res.reward * cfg.reward_scale)
+                obs_buf[t], act_buf[t] = obs_n, action.numpy()
+                logp_buf[t] = gaussian_logp(action, mean, std).numpy()
+                value_buf[t] = value.numpy()
+                reward_buf[t] = res.reward * cfg.reward_scale
+                term_buf[t], trunc_buf[t], valid_buf[t] = res.terminated, res.truncated, res.valid
+                obs = res.obs
+            _m, _s, last_value = self._rollout_step(torch.from_numpy(self.normalizer(obs)), T)
+        adv, ret = compute_gae(reward_buf.astype(np.float64), value_buf.astype(np.float64),
+                               last_value.numpy().astype(np.float64), term_buf, trunc_buf,
+                               valid_buf, cfg.gamma, cfg.gae_lambda)
+        return {"obs": obs_buf, "action": act_buf, "logp": logp_buf, "value": value_buf,
+                "adv": adv.astype(np.float32), "ret": ret.astype(np.float32),
+                "valid": valid_buf, "start": start_buf}
+
+    def _after_step(self, action: torch.Tensor, scaled_reward: np.ndarray) -> None:
+        pass
+
+    def _to_batch(self, data: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        flat = {k: torch.from_numpy(v.reshape(-1, *v.shape[2:])) for k, v in data.items()}
+        flat["valid"] = flat["valid"].float()
+        return flat
+
+    def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        cfg = self.config
+        units, per_mb = self._minibatches()
+        sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0,
+                "clip_frac": 0.0, "std": 0.0}
+        count = 0
+        for _epoch in range(cfg.epochs):
+            perm = torch.randperm(units, generator=self.gen)
+            for lo in range(0, units, per_mb):
+                mean, std, value, idx = self._evaluate_minibatch(batch, perm[lo:lo + per_mb])
+                mask = batch["valid"][idx]
+                denom = mask.sum().clamp_min(1.0)
+                adv = batch["adv"][idx]
+                if cfg.normalize_advantages:
+                    mu = (adv * mask).sum() / denom
+                    sd = (((adv - mu) ** 2 * mask).sum() / denom).sqrt()
+                    adv = (adv - mu) / (sd + 1e-8)
+                logp = gaussian_logp(batch["action"][idx], mean, std)
+                log_ratio = logp - batch["logp"][idx]
+                ratio = log_ratio.exp()
+                surrogate = torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv)
+                policy_loss = -(surrogate * mask).sum() / denom
+                value_loss = (((value - batch["ret"][idx]) ** 2) * mask).sum() / denom
+                entropy = (gaussian_entropy(std) * mask).sum() / denom
+                loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.max_grad_norm is not None:
+                    nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+                with torch.no_grad():
+                    sums["policy_loss"] += float(policy_loss)
+                    sums["value_loss"] += float(value_loss)
+                    sums["entropy"] += float(entropy)
+                    sums["approx_kl"] += float((((ratio - 1) - log_ratio) * mask).sum() / denom)
+                    clipped = ((ratio - 1).abs() > cfg.clip).float()
+                    sums["clip_frac"] += float((clipped * mask).sum() / denom)
+                    sums["std"] += float((std.mean(-1) * mask).sum() / denom)
+                count += 1
+        return {k: v / count for k, v in sums.items()}
+
+    def train_iteration(self) -> dict[str, float]:
+        cfg = self.config
+        if cfg.anneal_lr and getattr(self, "total_steps", None):
+            frac = max(0.0, 1.0 - self.env_steps / self.total_steps)
+            for group in self.optimizer.param_groups:
+                group["lr"] = cfg.lr * frac
+        data = self._collect()
+        losses = self._update(self._to_batch(data))
+        self.env_steps += cfg.steps_per_update
+        self.iteration += 1
+        episodes = self.collector.pop_episodes()
+        self.window.extend(episodes)
+        return {"iteration": self.iteration, "env_steps": self.env_steps,
+                **summarize(episodes, self.names), **self.window.stats(), **losses,
+                "lr": self.optimizer.param_groups[0]["lr"]}
+
+    def learn(self, total_steps: int, callback=None) -> None:
+        self.total_steps = total_steps
+        super().learn(total_steps, callback)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"algo": self.algo, "net": self.net.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
+                "normalizer": self.normalizer.state_dict(),
+                "rng": rng_state(self.gen, self.np_rng), "window": self.window.state_dict(),
+                "env_steps": self.env_steps, "iteration": self.iteration,
+                "spaces": self.spaces()}
+
+    def spaces(self) -> dict[str, Any]:
+        return {"obs_dim": self.obs_dim, "act_low": self.scaler.low.tolist(),
+                "act_high": self.scaler.high.tolist()}
+
+    def load_policy_state(self, state: dict[str, Any]) -> None:
+        """Only what acting needs: the network and the normaliser."""
+        if state["algo"] != self.algo:
+            raise ValueError(f"checkpoint is for {state['algo']}, not {self.algo}")
+        self.net.load_state_dict(state["net"])
+        self.normalizer.load_state_dict(state["normalizer"])
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.load_policy_state(state)
+        self.optimizer.load_state_dict(state["optimizer"])
+        load_rng_state(state["rng"], self.gen, self.np_rng)
+        self.window.load_state_dict(state["window"])
+        self.env_steps, self.iteration = int(state["env_steps"]), int(state["iteration"])

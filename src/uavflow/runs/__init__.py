@@ -1,0 +1,76 @@
+"""Run directories: frozen configs, checkpoints, metrics, resume, and loading a policy.
+
+Public API::
+
+    prepared = prepare(spec, flow=None)          # resolve + check; raises ConfigError
+    trainer = start_run(prepared, runs_dir)      # creates runs/<id>/ (config.json, facts.json)
+    result = trainer.run(on_iteration=None)      # TrainResult(run_dir, status, env_steps, ...)
+    trainer = resume_run(run_dir, total_steps)   # continue from checkpoints/last.pt
+    policy = load_policy(run_dir, "best")        # Policy: reset(n), act(obs), observe(...)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from uavflow.runs.config import (
+    FlowRef,
+    RunConfig,
+    TrainingConfig,
+    apply_sets,
+    load_run_config,
+    read_config_file,
+    resolve,
+)
+from uavflow.runs.trainer import (
+    Prepared,
+    Trainer,
+    TrainResult,
+    check,
+    default_flow_refs,
+    flow_ref,
+    load_policy,
+    resume_run,
+    start_run,
+)
+
+
+def prepare(spec: dict[str, Any], flow: str | Path | None = None,
+            eval_flow: str | Path | None = None) -> Prepared:
+    """Resolve a user spec (see :mod:`uavflow.runs.config`) and check it end to end.
+
+    The flow comes from ``flow``, else ``spec["flow"]``, else the built-in training flow (then
+    evaluation uses the built-in held-out flow); the eval flow defaults to the training flow.
+    Nothing is written.
+    """
+    flow = flow or spec.get("flow")
+    eval_flow = eval_flow or spec.get("eval_flow")
+    if flow is None:
+        flow, builtin_heldout = default_flow_refs()
+        eval_flow = eval_flow or builtin_heldout
+    ref, field = flow_ref(flow)
+    if eval_flow is None or Path(eval_flow).resolve() == Path(ref.path):
+        eval_ref, eval_field = ref, field
+    else:
+        eval_ref, eval_field = flow_ref(eval_flow)
+    config = resolve({k: v for k, v in spec.items() if k not in ("flow", "eval_flow")},
+                     ref, eval_ref)
+    return check(config, field, eval_field)
+
+
+__all__ = [
+    "FlowRef",
+    "Prepared",
+    "RunConfig",
+    "TrainResult",
+    "Trainer",
+    "TrainingConfig",
+    "apply_sets",
+    "load_policy",
+    "load_run_config",
+    "prepare",
+    "read_config_file",
+    "resume_run",
+    "start_run",
+]

@@ -1,0 +1,162 @@
+"""The frozen, fully resolved configuration of a training run, and how it is resolved.
+
+A user config file (JSON) has the shape of ``config.json`` with everything optional, plus two
+preset selectors::
+
+    {"algo": "ppo-lstm", "preset": "default", "seed": 0, "flow": "path.nc",
+     "env": {"preset": "default", "max_steps": 80}, "agent": {"lr": 3e-4},
+     "training": {"total_steps": 200000}}
+
+Resolution order (later wins): agent/env preset < config file < ``--set key=value`` (dotted,
+value parsed as JSON, else taken as a string) < explicit CLI flags (``--flow``, ``--steps``,
+``--seed``). Any unknown key or wrong type is a :class:`~uavflow.errors.ConfigError`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from uavflow import __version__
+from uavflow.agents.config import CONFIG_CLASSES, AgentConfig, _preset_values
+from uavflow.envs.config import EnvConfig
+from uavflow.errors import ConfigError
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class FlowRef(_Frozen):
+    """A flow record by path and content hash (checked again on resume)."""
+
+    path: str
+    sha256: str
+
+
+class TrainingConfig(_Frozen):
+    total_steps: int = Field(200_000, ge=1, description="env steps (rounded up to iterations)")
+    eval_every: int = Field(5, ge=1, description="iterations between evaluations (paper: 5)")
+    eval_episodes: int = Field(100, ge=1)
+    eval_envs: int = Field(100, ge=1, description="sub-envs of the evaluation env")
+    eval_seed: int = Field(1_000_003, description="seed of the held-out start states")
+    checkpoint_every: int = Field(10, ge=1, description="iterations between checkpoints")
+    threads: int = Field(1, ge=1, description="torch threads (1 is fastest for these nets)")
+    tensorboard: bool = False
+
+
+class RunConfig(_Frozen):
+    """Everything a run depends on; ``config.json`` of a run directory."""
+
+    algo: str
+    seed: int = 0
+    flow: FlowRef
+    eval_flow: FlowRef
+    env: EnvConfig
+    eval_env: EnvConfig
+    agent: AgentConfig
+    training: TrainingConfig = TrainingConfig()
+    uavflow_version: str = __version__
+
+
+def _error(exc: ValidationError, prefix: str = "") -> ConfigError:
+    first = exc.errors()[0]
+    where = ".".join(filter(None, [prefix, *(str(p) for p in first["loc"])]))
+    value = first.get("input")
+    shown = "" if isinstance(value, dict) else f" (got {value!r})"
+    return ConfigError(f"invalid config at {where or 'top level'}: {first['msg']}{shown}")
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} does not exist") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"config file {path} is not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a JSON object")
+    return data
+
+
+def apply_sets(spec: dict[str, Any], sets: list[str]) -> dict[str, Any]:
+    """Apply ``key.sub=value`` assignments to a nested dict (copy)."""
+    out = json.loads(json.dumps(spec))
+    for item in sets:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set expects key=value, got {item!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {key}: {part} is not a section")
+        node[parts[-1]] = value
+    return out
+
+
+def _env_config(spec: Any, where: str) -> EnvConfig:
+    spec = dict(spec or {})
+    preset = spec.pop("preset", "default")
+    try:
+        return EnvConfig.preset(preset, **spec)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def resolve(
+    spec: dict[str, Any],
+    flow_ref: FlowRef,
+    eval_flow_ref: FlowRef,
+) -> RunConfig:
+    """The RunConfig for a user spec (after ``--set`` and CLI flags were merged into it)."""
+    spec = dict(spec)
+    known = {"algo", "preset", "seed", "flow", "eval_flow", "env", "eval_env", "agent",
+             "training"}
+    unknown = sorted(set(spec) - known)
+    if unknown:
+        raise ConfigError(f"invalid config: unknown key(s) {unknown}; known: {sorted(known)}")
+    algo = spec.get("algo")
+    if algo not in CONFIG_CLASSES:
+        raise ConfigError(f"unknown algo {algo!r}; choose one of {', '.join(CONFIG_CLASSES)}")
+    preset = spec.get("preset", "default")
+    if preset not in ("paper", "default"):
+        raise ConfigError(f"unknown agent preset {preset!r}; choose paper or default")
+    agent_spec = spec.get("agent") or {}
+    if not isinstance(agent_spec, dict):
+        raise ConfigError("invalid config at agent: must be an object")
+    agent_dict = {**_preset_values(algo, preset), **agent_spec, "algo": algo}
+    try:
+        agent = CONFIG_CLASSES[algo].model_validate(agent_dict)
+    except ValidationError as exc:
+        raise _error(exc, "agent") from None
+    env = _env_config(spec.get("env"), "env")
+    eval_env = _env_config(spec["eval_env"], "eval_env") if "eval_env" in spec else env
+    try:
+        return RunConfig.model_validate({
+            "algo": algo, "seed": spec.get("seed", 0), "flow": flow_ref,
+            "eval_flow": eval_flow_ref, "env": env, "eval_env": eval_env, "agent": agent,
+            "training": spec.get("training") or {},
+        })
+    except ValidationError as exc:
+        raise _error(exc) from None
+
+
+def load_run_config(path: str | Path) -> RunConfig:
+    """``config.json`` of a run directory."""
+    path = Path(path)
+    try:
+        return RunConfig.model_validate_json(path.read_bytes())
+    except FileNotFoundError:
+        raise ConfigError(f"{path} does not exist: not a run directory") from None
+    except ValidationError as exc:
+        raise ConfigError(f"{path} is damaged: {_error(exc)}") from None

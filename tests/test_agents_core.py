@@ -1,0 +1,198 @@
+"""Building blocks of the agents: normaliser, GAE, replay, collector, LSTM kernel, configs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from pydantic import ValidationError
+
+from tests.fixture_envs import TIMEOUT, ReachEnv
+from uavflow.agents import (
+    DEFAULT_DIFFERENCES,
+    PPOConfig,
+    PPOLSTMConfig,
+    TD3Config,
+    agent_preset,
+    make_agent,
+    policy_from_state,
+)
+from uavflow.agents.buffers import ReplayBuffer, compute_gae
+from uavflow.agents.lstm_kernel import masked_lstm
+from uavflow.agents.normalizer import RunningNormalizer
+from uavflow.agents.rollout import OUTCOME_NAMES, Collector
+
+
+def test_normalizer_matches_batch_statistics():
+    rng = np.random.default_rng(0)
+    data = rng.normal(3.0, 2.0, size=(1000, 5))
+    norm = RunningNormalizer(5)
+    for chunk in np.array_split(data, 7):
+        norm.update(chunk)
+    np.testing.assert_allclose(norm.mean, data.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(norm.var, data.var(0), rtol=1e-10)
+    z = norm(data)
+    assert z.dtype == np.float32
+    np.testing.assert_allclose(z.mean(0), 0.0, atol=1e-5)
+    other = RunningNormalizer(5)
+    other.load_state_dict(norm.state_dict())
+    np.testing.assert_array_equal(other(data), z)
+    assert np.array_equal(RunningNormalizer(5, enabled=False)(data), data.astype(np.float32))
+
+
+def _gae_reference(r, v, last, term, trunc, valid, gamma, lam):
+    """Per-env, per-episode GAE written the slow obvious way."""
+    T, N = r.shape
+    adv = np.zeros((T, N))
+    for n in range(N):
+        vals = np.append(v[:, n], last[n])
+        running = 0.0
+        for t in reversed(range(T)):
+            if not valid[t, n]:
+                running = 0.0
+                continue
+            boot = 0.0 if term[t, n] else vals[t + 1]
+            delta = r[t, n] + gamma * boot - v[t, n]
+            cont = t + 1 < T and not (term[t, n] or trunc[t, n])
+            running = delta + (gamma * lam * running if cont else 0.0)
+            adv[t, n] = running
+    return adv
+
+
+def test_gae_bootstraps_truncation_and_cuts_at_autoreset():
+    rng = np.random.default_rng(1)
+    T, N = 12, 3
+    r, v, last = rng.normal(size=(T, N)), rng.normal(size=(T, N)), rng.normal(size=N)
+    term = np.zeros((T, N), bool)
+    trunc = np.zeros((T, N), bool)
+    valid = np.ones((T, N), bool)
+    term[3, 0], valid[4, 0] = True, False  # terminated, then the autoreset step
+    trunc[6, 1], valid[7, 1] = True, False  # timeout: bootstrap from V(final obs) = v[7]
+    trunc[11, 2] = True  # timeout at the rollout's last step: bootstrap from last
+    adv, ret = compute_gae(r, v, last, term, trunc, valid, 0.9, 0.8)
+    ref = _gae_reference(r, v, last, term, trunc, valid, 0.9, 0.8)
+    np.testing.assert_allclose(adv[valid], ref[valid], rtol=1e-12)
+    np.testing.assert_allclose(ret, adv + v)
+    assert adv[6, 1] == pytest.approx(r[6, 1] + 0.9 * v[7, 1] - v[6, 1])
+    assert adv[3, 0] == pytest.approx(r[3, 0] - v[3, 0])
+
+
+def test_replay_buffer_wraps_and_round_trips():
+    buf = ReplayBuffer(5, 2, 1)
+    for k in range(3):
+        n = 2
+        buf.add(np.full((n, 2), k), np.full((n, 1), k), np.full(n, k), np.full((n, 2), k),
+                np.zeros(n))
+    assert buf.size == 5 and buf.pos == 1
+    assert buf.obs[0, 0] == 2  # the 6th transition overwrote slot 0
+    other = ReplayBuffer(5, 2, 1)
+    other.load_state_dict(buf.state_dict())
+    rng1, rng2 = np.random.default_rng(3), np.random.default_rng(3)
+    for a, b in zip(buf.sample(rng1, 8), other.sample(rng2, 8), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_collector_drops_autoreset_steps_and_records_outcomes():
+    env = ReachEnv(2, seed=0)
+    col = Collector(env)
+    col.reset(seed=0)
+    env.max_steps = 3
+    valids = []
+    for _ in range(8):
+        res = col.step(np.zeros((2, 2), np.float32))  # standing still -> timeout every 3 steps
+        valids.append(res.valid.copy())
+        if not res.valid.all():
+            assert np.all(res.reward[~res.valid] == 0)
+    assert [bool(v[0]) for v in valids] == [True, True, True, False, True, True, True, False]
+    eps = col.pop_episodes()
+    assert len(eps) == 4 and all(e.length == 3 and e.outcome == TIMEOUT for e in eps)
+
+
+def test_outcome_codes_match_the_urban_env():
+    from uavflow.envs.kernel import OUTCOMES
+
+    assert OUTCOME_NAMES == {i: name for i, name in enumerate(OUTCOMES) if i}
+
+
+def _reference_lstm(xproj, h, c, keep, w):
+    outs = []
+    for t in range(xproj.shape[1]):
+        k = keep[:, t, None]
+        i, f, g, o = (xproj[:, t] + (h * k) @ w.t()).chunk(4, -1)
+        c = torch.sigmoid(f) * (c * k) + torch.sigmoid(i) * torch.tanh(g)
+        h = torch.sigmoid(o) * torch.tanh(c)
+        outs.append(h)
+    return torch.stack(outs, 1)
+
+
+def test_lstm_kernel_matches_autograd_values_and_gradients():
+    gen = torch.Generator().manual_seed(0)
+    B, L, H = 4, 9, 3
+    args = [torch.randn(B, L, 4 * H, generator=gen, dtype=torch.float64),
+            torch.randn(B, H, generator=gen, dtype=torch.float64),
+            torch.randn(B, H, generator=gen, dtype=torch.float64),
+            (torch.rand(B, L, generator=gen) > 0.3).double(),
+            torch.randn(4 * H, H, generator=gen, dtype=torch.float64)]
+    for i in (0, 1, 2, 4):
+        args[i].requires_grad_(True)
+    out = masked_lstm(*args)
+    ref = _reference_lstm(*args)
+    torch.testing.assert_close(out, ref, rtol=1e-12, atol=1e-12)
+    weights = torch.randn(out.shape, generator=gen, dtype=torch.float64)
+    grads = torch.autograd.grad((out * weights).sum(), [args[i] for i in (0, 1, 2, 4)])
+    grads_ref = torch.autograd.grad((ref * weights).sum(), [args[i] for i in (0, 1, 2, 4)])
+    for g, g_ref in zip(grads, grads_ref, strict=True):
+        torch.testing.assert_close(g, g_ref, rtol=1e-10, atol=1e-12)
+
+
+def test_presets_paper_values_and_stated_defaults():
+    p = PPOLSTMConfig.preset("paper")
+    assert (p.clip, p.gamma, p.gae_lambda, p.lr, p.epochs) == (0.2, 0.99, 0.95, 1e-4, 4)
+    assert p.num_envs == 256 and p.minibatch_size == 128 * p.rollout_steps
+    assert p.hidden == (64, 32) and p.lstm_hidden == 16
+    t = TD3Config.preset("paper")
+    assert (t.lr_actor, t.lr_critic, t.hidden) == (1e-4, 1e-3, (256, 128, 64, 32))
+    for algo, diffs in DEFAULT_DIFFERENCES.items():
+        paper, default = agent_preset(algo, "paper"), agent_preset(algo, "default")
+        changed = {k for k in type(paper).model_fields if getattr(paper, k) != getattr(default, k)}
+        assert changed == set(diffs), algo
+
+
+def test_configs_reject_unknown_keys_wrong_types_and_bad_shapes():
+    with pytest.raises(ValidationError, match="Extra inputs"):
+        PPOConfig(learning_rate=1e-3)
+    with pytest.raises(ValidationError):
+        PPOConfig(lr="fast")
+    with pytest.raises(ValidationError, match="must divide"):
+        PPOConfig(num_envs=3, rollout_steps=10, minibatch_size=7)
+    with pytest.raises(ValidationError, match="chunk_len"):
+        PPOLSTMConfig(num_envs=4, rollout_steps=30, chunk_len=20, minibatch_size=60)
+    cfg = PPOLSTMConfig.preset("default")
+    with pytest.raises(ValidationError):
+        cfg.lr = 1.0  # frozen
+
+
+@pytest.mark.parametrize("config", [
+    PPOConfig(num_envs=4, rollout_steps=20, minibatch_size=40),
+    PPOLSTMConfig(num_envs=4, rollout_steps=20, chunk_len=10, minibatch_size=40),
+    TD3Config(num_envs=4, iteration_steps=80, learning_starts=40, batch_size=16),
+], ids=lambda c: c.algo)
+def test_policy_from_state_acts_like_the_agent(config):
+    agent = make_agent(config, ReachEnv(4, seed=0), seed=0)
+    agent.train_iteration()
+    policy = policy_from_state(config, agent.state_dict())
+    reference = agent.policy()
+    env_a, env_b = ReachEnv(3, seed=5), ReachEnv(3, seed=5)
+    obs_a, _ = env_a.reset(seed=5)
+    obs_b, _ = env_b.reset(seed=5)
+    policy.reset(3)
+    reference.reset(3)
+    for _ in range(30):
+        act_a, act_b = policy.act(obs_a), reference.act(obs_b)
+        np.testing.assert_array_equal(act_a, act_b)
+        assert np.all(act_a >= env_a.single_action_space.low)
+        assert np.all(act_a <= env_a.single_action_space.high)
+        obs_a, r, te, tr, _ = env_a.step(act_a)
+        policy.observe(r, te, tr)
+        obs_b, r, te, tr, _ = env_b.step(act_b)
+        reference.observe(r, te, tr)
