@@ -17,6 +17,7 @@ from uavflow.errors import UavflowError
 from uavflow.cli import flow as _flow  # noqa: E402,F401  isort: skip
 from uavflow.cli import train as _train  # noqa: E402,F401  isort: skip
 from uavflow.cli import ingest as _ingest  # noqa: E402,F401  isort: skip
+from uavflow.cli import evaluate as _evaluate  # noqa: E402,F401  isort: skip
 
 
 def main() -> None:

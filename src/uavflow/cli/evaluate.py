@@ -1,0 +1,176 @@
+"""``uavflow eval``, ``uavflow plot`` and ``uavflow compare``: judge runs and baselines."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.table import Table
+
+from uavflow.cli._app import app, console, err_console, print_json
+from uavflow.errors import UavflowError
+
+
+def _rate(r: dict[str, Any]) -> str:
+    return f"{100 * r['rate']:.1f}%  [{100 * r['low']:.1f}, {100 * r['high']:.1f}]"
+
+
+def _mean(stat: dict[str, Any], fmt: str = ".3f") -> str:
+    if stat.get("mean") is None:
+        return "-"
+    return f"{stat['mean']:{fmt}} ± {stat['std']:{fmt}}"
+
+
+def _summary_table(doc: dict[str, Any]) -> Table:
+    s = doc["summary"]
+    p = doc["pilot"]
+    who = (f"{p['algo']} {p['checkpoint']} ({p['run']})" if p["kind"] == "policy"
+           else f"baseline {p['name']}")
+    mode = "deterministic" if p.get("deterministic", True) else "stochastic"
+    table = Table(title=f"{who} — {doc['episodes']} episodes, seed {doc['seed']}, {mode}, "
+                        f"flow {Path(doc['flow']['path']).name}", title_justify="left")
+    table.add_column("", style="bold cyan")
+    table.add_column("value", justify="right")
+    for name, r in s["rates"].items():
+        label = {"success": "success rate (SR)", "crash": "crash rate (CR)"}.get(
+            name, name.replace("_", " "))
+        table.add_row(label, f"{_rate(r)}  ({r['k']}/{r['n']})")
+    table.add_row("mean return", _mean(s["return"], ".2f"))
+    for key, label in (("flight_time", "time to target (h/U∞)"),
+                       ("path_length", "path length (h)"), ("energy", "energy (h)")):
+        if key in s["successful"]:
+            table.add_row(f"{label}, successes", _mean(s["successful"][key]))
+    for term, v in s["reward_terms"].items():
+        table.add_row(f"reward: {term}", f"{v:.3f}")
+    return table
+
+
+EVAL_HELP = (
+    "Fly N fixed episodes and report outcome rates with Wilson 95% intervals.\n\n"
+    "Episode e is the same start/target/heading/snapshot draw for every policy evaluated with "
+    "the same --seed and --envs, so results are paired. Writes <name>.json, a per-episode "
+    "<name>.episodes.csv and <name>.trajectories.npz."
+)
+
+
+@app.command("eval", help=EVAL_HELP)
+def eval_cmd(
+    run: Path | None = typer.Argument(None, help="A run directory (runs/<id>)."),
+    policy: str | None = typer.Option(
+        None, "--policy", help="Fly a baseline instead of the run's policy: straight, planner."),
+    checkpoint: str = typer.Option("best", "--checkpoint", "-c",
+                                   help="best, last, step_<n> or a checkpoint file."),
+    flow: Path | None = typer.Option(
+        None, "--flow", help="Flow file (default: the run's held-out record; for a baseline "
+                             "without a run, the built-in held-out record)."),
+    episodes: int = typer.Option(1000, "--episodes", "-n", min=1, help="Episodes to fly."),
+    seed: int = typer.Option(0, "--seed", help="Fixes the episodes: same seed, same draws."),
+    stochastic: bool = typer.Option(False, "--stochastic",
+                                    help="Sample actions instead of the mean action."),
+    envs: int = typer.Option(100, "--envs", min=1,
+                             help="Sub-envs; part of what fixes the episodes, keep it."),
+    env_preset: str = typer.Option("default", "--env-preset",
+                                   help="Env preset for a baseline without a run."),
+    sets: list[str] = typer.Option([], "--set", help="Env override for a baseline without a "
+                                                     "run: key.sub=value (JSON value)."),
+    name: str | None = typer.Option(None, "--name", help="Result name (default: derived)."),
+    out: Path | None = typer.Option(None, "--out", help="Output folder (default: runs/<id>/"
+                                                        "eval, or runs/baselines)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+) -> None:
+    from uavflow.evaluate.evaluation import (
+        baseline_env_config,
+        evaluate_baseline,
+        evaluate_run,
+        load_result,
+        write_result,
+    )
+
+    if run is None and policy is None:
+        raise UavflowError("give a run directory, or --policy straight|planner for a baseline")
+    if policy is not None:
+        if run is None:
+            cfg = baseline_env_config(env_preset, sets)
+            result = evaluate_baseline(policy, flow, cfg, episodes, seed, envs)
+        else:
+            if sets or env_preset != "default":
+                raise UavflowError("--env-preset/--set apply to baselines without a run; a "
+                                   "run's baseline uses the run's env config")
+            result = evaluate_baseline(policy, flow, None, episodes, seed, envs, run_dir=run)
+        out_dir = out or (run / "eval" if run is not None else Path("runs") / "baselines")
+    else:
+        assert run is not None
+        if sets or env_preset != "default":
+            raise UavflowError("--env-preset/--set apply to baselines only; a run is "
+                               "evaluated on its own env config")
+        result = evaluate_run(run, checkpoint, flow, episodes, seed, stochastic, envs)
+        out_dir = out or run / "eval"
+    paths = write_result(result, out_dir, name)
+    doc = load_result(paths["json"])
+    if json_out:
+        print_json({**doc, "paths": {k: str(v) for k, v in paths.items()}})
+        return
+    console.print(_summary_table(doc))
+    err_console.print(f"wrote {paths['json']}, {paths['episodes'].name}, "
+                      f"{paths['trajectories'].name}", highlight=False)
+
+
+@app.command("plot", help=(
+    "Write a run's figures to runs/<id>/plots: learning curve, trajectories over the flow, an "
+    "animation of one episode, and the action mean/std of an early and a late checkpoint. "
+    "Given an evaluation JSON instead (e.g. a baseline's), draw its trajectories only."))
+def plot_cmd(
+    run: Path = typer.Argument(..., help="A run directory, or an evaluation <name>.json."),
+    result: str | None = typer.Option(
+        None, "--eval", help="Evaluation to draw (name in eval/ or a JSON path; default: "
+                             "the latest of the run's policy, evaluated now if none)."),
+    episodes: int = typer.Option(100, "--episodes", "-n", min=1,
+                                 help="Episodes if an evaluation has to be run."),
+    seed: int = typer.Option(0, "--seed", help="Seed of that evaluation and of mu/sigma."),
+    trajectories: int = typer.Option(40, "--trajectories", min=1,
+                                     help="Trajectories drawn in the overview figure."),
+    animate: bool = typer.Option(True, "--animate/--no-animate", help="Write episode.gif."),
+    out: Path | None = typer.Option(None, "--out", help="Folder (default: runs/<id>/plots)."),
+) -> None:
+    from uavflow.evaluate.report import plot_result, plot_run
+
+    if run.suffix == ".json" and run.is_file():
+        folder = out or run.parent / f"{run.stem}-plots"
+        written = plot_result(run, folder, animate, trajectories)
+    else:
+        written = plot_run(run, result, out, episodes, seed, animate, trajectories)
+    for w in written:
+        console.print(f"[green]{w.path}[/]  {w.what}", highlight=False)
+
+
+@app.command("compare", help=(
+    "Overlay the learning curves of several runs (PPO+LSTM red, TD3 blue, PPO green) and "
+    "tabulate SR/CR with Wilson 95% intervals from their latest evaluations."))
+def compare_cmd(
+    runs: list[Path] = typer.Argument(..., help="Run directories."),
+    out: Path = typer.Option(Path("runs") / "compare", "--out", help="Output folder."),
+    episodes: int = typer.Option(1000, "--episodes", "-n", min=1,
+                                 help="Episodes for runs not evaluated yet."),
+    seed: int = typer.Option(0, "--seed", help="Seed for runs not evaluated yet."),
+    json_out: bool = typer.Option(False, "--json", help="Print the table as JSON."),
+) -> None:
+    from uavflow.evaluate.report import compare_runs, unpaired
+
+    written, rows = compare_runs(list(runs), out, episodes, seed)
+    why = unpaired(rows)
+    if json_out:
+        print_json({"rows": rows, "paired": not why, "files": [str(w.path) for w in written]})
+        return
+    if why:
+        err_console.print(f"[yellow]note:[/] not a paired comparison: the evaluations differ "
+                          f"in {', '.join(why)}", highlight=False)
+    table = Table(title="SR / CR with Wilson 95% intervals", title_justify="left")
+    for col in ("run", "evaluation", "SR", "CR", "return"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(r["label"], r["evaluation"], _rate(r["success"]), _rate(r["crash"]),
+                      f"{r['return']:.2f}")
+    console.print(table)
+    for w in written:
+        console.print(f"[green]{w.path}[/]  {w.what}", highlight=False)

@@ -1,0 +1,51 @@
+"""Evaluation: fixed, paired episode sets, outcome rates with Wilson intervals, baselines.
+
+Public API::
+
+    result = evaluate_run("runs/<id>", "best", episodes=1000, seed=0)   # EvalResult
+    base = evaluate_baseline("planner", run_dir="runs/<id>", episodes=1000, seed=0)
+    paths = write_result(result, "runs/<id>/eval")      # <name>.json/.episodes.csv/.npz
+    result.summary["rates"]["success"]                  # {"k", "n", "rate", "low", "high"}
+    plot_run("runs/<id>")                               # runs/<id>/plots/*.png, episode.gif
+    compare_runs(["runs/a", "runs/b"], "runs/compare")  # compare.png, compare.csv
+"""
+
+from uavflow.evaluate.baselines import BASELINES, PlannerPolicy, StraightPolicy, make_baseline
+from uavflow.evaluate.evaluation import (
+    evaluate_baseline,
+    evaluate_run,
+    load_result,
+    load_trajectories,
+    write_result,
+)
+from uavflow.evaluate.pilots import FlightState, LearnedPilot, Pilot, PilotOutput, read_state
+from uavflow.evaluate.report import compare_runs, plot_result, plot_run
+from uavflow.evaluate.runner import EvalResult, run_episodes
+from uavflow.evaluate.stats import OUTCOMES, Rate, outcome_rates, summarise, wilson_interval
+
+__all__ = [
+    "BASELINES",
+    "OUTCOMES",
+    "EvalResult",
+    "FlightState",
+    "LearnedPilot",
+    "Pilot",
+    "PilotOutput",
+    "PlannerPolicy",
+    "Rate",
+    "StraightPolicy",
+    "compare_runs",
+    "evaluate_baseline",
+    "evaluate_run",
+    "load_result",
+    "load_trajectories",
+    "make_baseline",
+    "outcome_rates",
+    "plot_result",
+    "plot_run",
+    "read_state",
+    "run_episodes",
+    "summarise",
+    "wilson_interval",
+    "write_result",
+]

@@ -1,0 +1,311 @@
+"""Evaluate a run or a baseline, and write/read the results.
+
+A result ``<name>`` is three files in one folder (``runs/<id>/eval/`` for a run):
+
+- ``<name>.json``: what was evaluated (pilot, checkpoint, flow path + sha256, env config,
+  seed, episodes, sub-envs) and the summary (outcome rates with Wilson 95% intervals, mean
+  return, time/path/energy of the successful flights, mean of each reward term);
+- ``<name>.episodes.csv``: one row per episode (draws, outcome, return, statistics, terms);
+- ``<name>.trajectories.npz``: padded per-step arrays (position, heading, flow time,
+  actions, rewards; the policy's action mean and std where it has them).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uavflow import __version__
+from uavflow.envs.config import EnvConfig
+from uavflow.errors import UavflowError
+from uavflow.evaluate.baselines import BASELINES, make_baseline
+from uavflow.evaluate.pilots import LearnedPilot
+from uavflow.evaluate.runner import EvalResult, run_episodes
+from uavflow.flow.dataset import FlowField, open_flow
+from uavflow.io import atomic_path, atomic_write_json, atomic_write_text, sha256_file
+
+DEFAULT_EPISODES = 1000
+#: Sub-envs of the evaluation env. With the seed it fixes the episodes (see the runner), so
+#: it is a constant by default and recorded in every result. Episode e is the draw
+#: (stream seed + e % num_envs, episode e // num_envs) whatever the episode count.
+DEFAULT_ENVS = 100
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What evaluation needs from a run directory."""
+
+    path: Path
+    config: Any  # uavflow.runs.RunConfig
+
+    @property
+    def run_id(self) -> str:
+        return self.path.name
+
+
+def open_run(run_dir: str | os.PathLike[str]) -> RunInfo:
+    """A run directory, checked: a clear :class:`UavflowError` when it is not one."""
+    from uavflow.runs import load_run_config
+
+    path = Path(run_dir)
+    if not path.is_dir():
+        raise UavflowError(f"{path} is not a run directory (no such directory)")
+    if not (path / "config.json").is_file():
+        raise UavflowError(f"{path} is not a run directory (no config.json)")
+    return RunInfo(path, load_run_config(path / "config.json"))
+
+
+def checkpoint_path(run: RunInfo, checkpoint: str | os.PathLike[str]) -> Path:
+    """``best``, ``last``, ``step_<n>`` or a file path -> an existing checkpoint file."""
+    text = str(checkpoint)
+    path = Path(text)
+    if not path.suffix and os.sep not in text:
+        path = run.path / "checkpoints" / f"{text}.pt"
+    if not path.is_file():
+        found = sorted(p.stem for p in (run.path / "checkpoints").glob("*.pt"))
+        raise UavflowError(f"run {run.run_id} has no checkpoint {text!r} ({path} is missing; "
+                           f"available: {', '.join(found) or 'none'})")
+    return path
+
+
+def step_checkpoints(run: RunInfo) -> list[Path]:
+    """The run's periodic checkpoints ``step_<env steps>.pt``, oldest first."""
+    return sorted((run.path / "checkpoints").glob("step_*.pt"))
+
+
+def _same_geometry(a: FlowField, b: FlowField) -> str | None:
+    """Why two flows do not share a geometry (domain, buildings), or None."""
+    if not np.allclose(a.bounds, b.bounds, atol=1e-9):
+        return f"domain {a.bounds} vs {b.bounds}"
+    if a.obstacles.shape != b.obstacles.shape or not np.allclose(a.obstacles, b.obstacles,
+                                                                   atol=1e-9):
+        return f"buildings {a.obstacles.tolist()} vs {b.obstacles.tolist()}"
+    if a.circles.shape != b.circles.shape or not np.allclose(a.circles, b.circles, atol=1e-9):
+        return "circular obstacles differ"
+    return None
+
+
+def _flow_for_run(run: RunInfo, flow: str | os.PathLike[str] | None) -> FlowField:
+    cfg = run.config
+    if flow is None:  # the run's evaluation record: the held-out one for built-in runs
+        path = Path(cfg.eval_flow.path)
+        if not path.is_file():
+            raise UavflowError(f"the run's evaluation flow {path} is missing; pass --flow")
+        if sha256_file(path) != cfg.eval_flow.sha256:
+            raise UavflowError(f"the run's evaluation flow {path} changed since the run "
+                               f"started (sha256 mismatch); pass --flow")
+        return open_flow(path)
+    field = open_flow(_existing(flow))
+    train_path = Path(cfg.flow.path)
+    reference = open_flow(train_path) if train_path.is_file() else None
+    if reference is not None:
+        why = _same_geometry(field, reference)
+        if why:
+            raise UavflowError(f"flow {flow} does not have the geometry of run {run.run_id}'s "
+                               f"training flow ({why})")
+    return field
+
+
+def _existing(path: str | os.PathLike[str]) -> Path:
+    p = Path(path)
+    if not p.is_file():
+        raise UavflowError(f"flow file {p} does not exist")
+    return p
+
+
+def _make_env(flow: FlowField, config: EnvConfig, num_envs: int) -> Any:
+    from uavflow.envs.vector import UrbanFlowVectorEnv
+
+    return UrbanFlowVectorEnv(num_envs, flow, config)
+
+
+def _meta(flow: FlowField, env_config: EnvConfig, seed: int, episodes: int, num_envs: int
+          ) -> dict[str, Any]:
+    path = flow.path
+    return {
+        "flow": {"path": str(path) if path else None,
+                 "sha256": sha256_file(path) if path else None,
+                 "title": flow.attrs.get("title")},
+        "env": env_config.model_dump(mode="json"),
+        # num_envs (with the seed) defines the episode set; fewer episodes than num_envs run
+        # on fewer sub-envs, which flies the same episodes (each sub-env's first).
+        "seed": seed, "episodes": episodes, "num_envs": num_envs,
+        "sub_envs": min(num_envs, episodes),
+    }
+
+
+def evaluate_run(run_dir: str | os.PathLike[str], checkpoint: str | os.PathLike[str] = "best",
+                 flow: str | os.PathLike[str] | None = None, episodes: int = DEFAULT_EPISODES,
+                 seed: int = 0, stochastic: bool = False, num_envs: int = DEFAULT_ENVS,
+                 ) -> EvalResult:
+    """Fly ``episodes`` episodes with a run's policy on the run's evaluation env config, by
+    default on its evaluation (held-out) flow record."""
+    from uavflow.runs import load_policy
+
+    run = open_run(run_dir)
+    ckpt = checkpoint_path(run, checkpoint)
+    field = _flow_for_run(run, flow)
+    policy = load_policy(run.path, ckpt, seed=seed)
+    n = min(num_envs, episodes)
+    env = _make_env(field, run.config.eval_env, n)
+    pilot = LearnedPilot(policy, deterministic=not stochastic, name=run.config.algo)
+    result = run_episodes(env, pilot, episodes, seed)
+    result.meta.update(_meta(field, run.config.eval_env, seed, episodes, num_envs))
+    result.meta["pilot"] = {"kind": "policy", "algo": run.config.algo, "run": run.run_id,
+                            "run_dir": str(run.path.resolve()), "checkpoint": ckpt.stem,
+                            "checkpoint_path": str(ckpt.resolve()),
+                            "deterministic": not stochastic}
+    _scale_policy_stats(result, env)
+    return result
+
+
+def _scale_policy_stats(result: EvalResult, env: Any) -> None:
+    """Mean and std of the actions from the policy's unit box to env units."""
+    traj = result.trajectories
+    if "mean" not in traj:
+        return
+    low, high = env.single_action_space.low, env.single_action_space.high
+    traj["mean"] = low + 0.5 * (traj["mean"] + 1.0) * (high - low)
+    traj["std"] = traj["std"] * 0.5 * (high - low)
+
+
+def baseline_env_config(preset: str = "default", sets: list[str] | None = None) -> EnvConfig:
+    """An env config from a preset plus ``key.sub=value`` overrides (values parsed as JSON)."""
+    from uavflow.runs import apply_sets
+
+    overrides = apply_sets({}, list(sets or []))
+    return EnvConfig.preset(preset, **overrides)
+
+
+def evaluate_baseline(name: str, flow: str | os.PathLike[str] | FlowField | None = None,
+                      env_config: EnvConfig | None = None, episodes: int = DEFAULT_EPISODES,
+                      seed: int = 0, num_envs: int = DEFAULT_ENVS,
+                      run_dir: str | os.PathLike[str] | None = None) -> EvalResult:
+    """Fly a baseline (``straight``, ``planner``). With ``run_dir``, on that run's evaluation
+    env and flow (paired with the run's own evaluations); else on ``flow`` (default: the
+    built-in held-out record) with ``env_config`` (default: the ``default`` preset)."""
+    if name not in BASELINES:
+        raise UavflowError(f"unknown policy {name!r}; baselines: {', '.join(BASELINES)}")
+    run = None
+    if run_dir is not None:
+        run = open_run(run_dir)
+        field = _flow_for_run(run, flow if not isinstance(flow, FlowField) else None)
+        env_config = run.config.eval_env
+    else:
+        if isinstance(flow, FlowField):
+            field = flow
+        elif flow is None:
+            from uavflow.flow.builtin import default_flow_path
+
+            field = open_flow(default_flow_path("heldout"))
+        else:
+            field = open_flow(_existing(flow))
+        env_config = env_config or EnvConfig.preset("default")
+    n = min(num_envs, episodes)
+    env = _make_env(field, env_config, n)
+    pilot = make_baseline(name, env)
+    result = run_episodes(env, pilot, episodes, seed)
+    result.meta.update(_meta(field, env_config, seed, episodes, num_envs))
+    result.meta["pilot"] = {"kind": "baseline", "name": name,
+                            "run": run.run_id if run else None,
+                            "speed": pilot.speed, "deterministic": True}
+    return result
+
+
+def default_name(result: EvalResult) -> str:
+    """``<checkpoint or baseline>-<flow file stem>-s<seed>[-stochastic]``."""
+    p = result.meta["pilot"]
+    who = p["checkpoint"] if p["kind"] == "policy" else p["name"]
+    stem = Path(result.meta["flow"]["path"]).stem if result.meta["flow"]["path"] else "flow"
+    tail = "" if p.get("deterministic", True) else "-stochastic"
+    return f"{who}-{stem}-s{result.meta['seed']}{tail}"
+
+
+def write_result(result: EvalResult, out_dir: str | os.PathLike[str], name: str | None = None
+                 ) -> dict[str, Path]:
+    """Write the JSON summary, the per-episode CSV and the trajectories; return their paths."""
+    out = Path(out_dir)
+    name = name or default_name(result)
+    paths = {"json": out / f"{name}.json", "episodes": out / f"{name}.episodes.csv",
+             "trajectories": out / f"{name}.trajectories.npz"}
+    atomic_write_text(paths["episodes"], table_csv(result.table))
+    with atomic_path(paths["trajectories"], suffix=".npz") as tmp:
+        np.savez_compressed(tmp, **result.trajectories,
+                            outcome=result.table["outcome"].astype("U16"),
+                            start_frame=result.table["start_frame"],
+                            target=np.stack([result.table["target_x"],
+                                             result.table["target_y"]], axis=1))
+    doc = {"name": name, **result.meta, "summary": result.summary,
+           "files": {k: p.name for k, p in paths.items() if k != "json"},
+           "uavflow_version": __version__,
+           "created": datetime.now(UTC).isoformat(timespec="seconds")}
+    atomic_write_json(paths["json"], doc)
+    return paths
+
+
+def table_csv(table: dict[str, np.ndarray]) -> str:
+    """The per-episode table as CSV text (floats with full precision)."""
+    keys = list(table)
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(keys)
+    cols = [np.asarray(table[k]) for k in keys]
+    for i in range(len(cols[0])):
+        writer.writerow([repr(float(c[i])) if c.dtype.kind == "f" else str(c[i]) for c in cols])
+    return buf.getvalue()
+
+
+def load_result(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """A result's JSON document (``<name>.json``)."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UavflowError(f"evaluation result {path} does not exist") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise UavflowError(f"evaluation result {path} is damaged: {exc}") from None
+
+
+def load_trajectories(json_path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
+    """The trajectory arrays that belong to the result ``json_path``."""
+    json_path = Path(json_path)
+    doc = load_result(json_path)
+    npz = json_path.parent / doc["files"]["trajectories"]
+    try:
+        with np.load(npz) as data:
+            return {k: data[k] for k in data.files}
+    except (OSError, ValueError) as exc:
+        raise UavflowError(f"trajectories {npz} are missing or damaged: {exc}") from None
+
+
+def latest_result(eval_dir: str | os.PathLike[str]) -> Path | None:
+    """The most recently written result JSON in a folder, if any."""
+    found = sorted(Path(eval_dir).glob("*.json"), key=lambda p: p.stat().st_mtime_ns)
+    return found[-1] if found else None
+
+
+__all__ = [
+    "DEFAULT_ENVS",
+    "DEFAULT_EPISODES",
+    "RunInfo",
+    "baseline_env_config",
+    "checkpoint_path",
+    "default_name",
+    "evaluate_baseline",
+    "evaluate_run",
+    "latest_result",
+    "load_result",
+    "load_trajectories",
+    "open_run",
+    "step_checkpoints",
+    "table_csv",
+    "write_result",
+]

@@ -1,0 +1,247 @@
+"""Training figures: the learning curve of a run, several runs compared, and the policy's
+per-step action mean and standard deviation early and late in training (the paper's
+mu/sigma figure).
+
+Learning curves read a run's ``metrics.csv`` (one row per iteration): ``episodes`` and
+``return_mean`` of the training episodes that ended in the iteration, the rolling
+(last-100-episode) ``rolling_success_rate`` / ``rolling_crash_rate``, and the ``eval_*``
+columns on evaluation iterations. The x axis is the number of training episodes.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uavflow.errors import UavflowError
+from uavflow.io import atomic_path
+from uavflow.plots.style import AGENT_COLOURS, plt
+
+#: Smoothing factor of the exponential moving average, EMA_t = a v_t + (1 - a) EMA_{t-1}
+#: (the paper's definition), per iteration.
+EMA_ALPHA = 0.1
+EARLY_COLOUR, LATE_COLOUR = "tab:blue", "tab:green"  # the paper's mu/sigma colours
+ACTION_LABELS = ("linear acceleration a", "angular acceleration ω̇")
+
+
+def read_metrics(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
+    """``metrics.csv`` as float columns (empty cells are NaN)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "metrics.csv"
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except FileNotFoundError:
+        raise UavflowError(f"{path} does not exist: the run has no training metrics yet"
+                           ) from None
+    if not rows:
+        raise UavflowError(f"{path} has no rows: the run has not finished an iteration")
+    out: dict[str, np.ndarray] = {}
+    for key in rows[0]:
+        vals = []
+        for r in rows:
+            try:
+                vals.append(float(r[key]) if r[key] not in ("", None) else np.nan)
+            except ValueError:
+                vals.append(np.nan)
+        out[key] = np.array(vals)
+    for need in ("episodes", "return_mean"):
+        if need not in out:
+            raise UavflowError(f"{path} lacks the column {need!r}")
+    return out
+
+
+def ema(values: np.ndarray, alpha: float = EMA_ALPHA) -> tuple[np.ndarray, np.ndarray]:
+    """Exponential moving average and exponentially weighted standard deviation (NaNs are
+    skipped: the average holds its value)."""
+    mean = np.full(values.shape, np.nan)
+    std = np.full(values.shape, np.nan)
+    m = v = np.nan
+    for i, x in enumerate(values):
+        if np.isfinite(x):
+            if not np.isfinite(m):
+                m, v = x, 0.0
+            else:
+                d = x - m
+                m += alpha * d
+                v = (1 - alpha) * (v + alpha * d * d)
+        mean[i], std[i] = m, np.sqrt(v) if np.isfinite(v) else np.nan
+    return mean, std
+
+
+def _episodes_axis(metrics: Mapping[str, np.ndarray]) -> np.ndarray:
+    return np.cumsum(np.nan_to_num(metrics["episodes"]))
+
+
+def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
+    try:
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, format="png")
+    finally:
+        plt.close(fig)
+    return Path(path)
+
+
+def _return_panel(ax: Any, metrics: Mapping[str, np.ndarray], colour: str, label: str,
+                  raw: bool = True) -> None:
+    x = _episodes_axis(metrics)
+    r = metrics["return_mean"]
+    m, s = ema(r)
+    if raw:
+        ax.plot(x, r, color=colour, lw=0.6, alpha=0.3)
+    ax.fill_between(x, m - s, m + s, color=colour, alpha=0.2, lw=0)
+    ax.plot(x, m, color=colour, lw=2, label=label)
+
+
+def _rate_panel(ax: Any, metrics: Mapping[str, np.ndarray], colour: str, label: str) -> None:
+    x = _episodes_axis(metrics)
+    for key, ls, name in (("success", "-", "SR"), ("crash", "--", "CR")):
+        col = metrics.get(f"rolling_{key}_rate")
+        if col is not None:
+            ax.plot(x, 100 * col, ls=ls, color=colour, lw=1.6, label=f"{label} {name}")
+        ev = metrics.get(f"eval_{key}_rate")
+        if ev is not None and np.isfinite(ev).any():
+            ok = np.isfinite(ev)
+            ax.plot(x[ok], 100 * ev[ok], ls="none", marker="o" if key == "success" else "x",
+                    color=colour, ms=4)
+
+
+def render_learning_curve(metrics: Mapping[str, np.ndarray], path: str | os.PathLike[str],
+                          title: str = "", colour: str = "tab:red") -> Path:
+    """Episode return (raw, EMA and EMA +- std) and SR/CR against training episodes."""
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6.4), dpi=130, sharex=True,
+                                   layout="constrained", height_ratios=(3, 2))
+    _return_panel(ax1, metrics, colour, f"EMA (α = {EMA_ALPHA})")
+    ax1.plot([], [], color=colour, lw=0.6, alpha=0.4, label="mean per iteration")
+    ax1.fill_between([], [], [], color=colour, alpha=0.2, label="EMA ± std")
+    ax1.set_ylabel("episode return")
+    ax1.legend(loc="lower right", fontsize=8)
+    ax1.grid(alpha=0.3)
+    _rate_panel(ax2, metrics, colour, "train")
+    ax2.plot([], [], "o", color="0.3", ms=4, label="eval SR")
+    ax2.plot([], [], "x", color="0.3", ms=4, label="eval CR")
+    ax2.set_ylim(-3, 103)
+    ax2.set_ylabel("rate (%)")
+    ax2.set_xlabel("training episodes")
+    ax2.legend(loc="center right", fontsize=8, ncol=2)
+    ax2.grid(alpha=0.3)
+    if title:
+        ax1.set_title(title)
+    return _save(fig, path)
+
+
+@dataclass(frozen=True)
+class CurveSpec:
+    """One run in a comparison: a label, its algorithm (for the paper's colour), metrics."""
+
+    label: str
+    algo: str
+    metrics: Mapping[str, np.ndarray]
+
+
+def _colours(specs: Sequence[CurveSpec]) -> list[tuple[str, str]]:
+    """Paper colour per algorithm; repeated algorithms get other line styles."""
+    styles = ("-", "--", ":", "-.")
+    seen: dict[str, int] = {}
+    spare = iter(["tab:purple", "tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"])
+    extra: dict[str, str] = {}
+    out = []
+    for s in specs:
+        k = seen.get(s.algo, 0)
+        seen[s.algo] = k + 1
+        colour = AGENT_COLOURS.get(s.algo) or extra.setdefault(s.algo, next(spare, "0.3"))
+        out.append((colour, styles[k % len(styles)]))
+    return out
+
+
+def render_compare(specs: Sequence[CurveSpec], path: str | os.PathLike[str],
+                   rates: Sequence[Mapping[str, Any]] | None = None, title: str = "") -> Path:
+    """Overlaid learning curves (EMA +- std of the return, rolling SR) of several runs, and
+    optionally a table of SR/CR with Wilson intervals from their evaluations."""
+    if not specs:
+        raise UavflowError("nothing to compare")
+    n_rows = 3 if rates else 2
+    ratios = (3, 2, 0.5 + 0.35 * len(rates)) if rates else (3, 2)
+    fig, axes = plt.subplots(n_rows, 1, figsize=(8, 6.6 + (0.5 + 0.3 * len(rates or ()))),
+                             dpi=130, layout="constrained", height_ratios=ratios)
+    ax1, ax2 = axes[0], axes[1]
+    for spec, (colour, ls) in zip(specs, _colours(specs), strict=True):
+        x = _episodes_axis(spec.metrics)
+        m, s = ema(spec.metrics["return_mean"])
+        ax1.fill_between(x, m - s, m + s, color=colour, alpha=0.15, lw=0)
+        ax1.plot(x, m, color=colour, ls=ls, lw=2, label=spec.label)
+        for key, rls in (("success", ls), ("crash", ":")):
+            col = spec.metrics.get(f"rolling_{key}_rate")
+            if col is not None:
+                ax2.plot(x, 100 * col, color=colour, ls=rls, lw=1.5 if key == "success" else 1,
+                         label=f"{spec.label} {'SR' if key == 'success' else 'CR'}")
+    ax1.set_ylabel(f"episode return (EMA, α = {EMA_ALPHA})")
+    ax1.legend(fontsize=8, loc="lower right")
+    ax1.grid(alpha=0.3)
+    ax2.set_ylabel("training rate (%)")
+    ax2.set_xlabel("training episodes")
+    ax2.set_ylim(-3, 103)
+    ax2.legend(fontsize=7, loc="center right", ncol=2)
+    ax2.grid(alpha=0.3)
+    ax2.sharex(ax1)
+    ax1.tick_params(labelbottom=False)
+    if rates:
+        ax3 = axes[2]
+        ax3.axis("off")
+        cells = [[r["label"], r["evaluation"], _fmt_rate(r["success"]), _fmt_rate(r["crash"]),
+                  str(r["success"]["n"])] for r in rates]
+        table = ax3.table(cellText=cells, colLabels=["run", "evaluation", "SR (95% CI)",
+                                                     "CR (95% CI)", "episodes"],
+                          loc="center", cellLoc="left", colLoc="left")
+        table.auto_set_font_size(False)
+        table.set_fontsize(8)
+        table.auto_set_column_width(list(range(5)))
+        table.scale(1.0, 1.3)
+    if title:
+        ax1.set_title(title)
+    return _save(fig, path)
+
+
+def _fmt_rate(r: Mapping[str, float]) -> str:
+    return f"{100 * r['rate']:.1f}% [{100 * r['low']:.1f}, {100 * r['high']:.1f}]"
+
+
+@dataclass(frozen=True)
+class PolicyTrace:
+    """The per-step action mean and std (env units, (T, 2)) of one episode of a checkpoint."""
+
+    label: str
+    mean: np.ndarray
+    std: np.ndarray
+
+
+def render_mu_sigma(early: PolicyTrace, late: PolicyTrace, path: str | os.PathLike[str],
+                    title: str = "") -> Path:
+    """Mean (top) and standard deviation (bottom) of each action at each step of an episode
+    of an early and a late checkpoint (the paper's mu/sigma figure: early blue, late green)."""
+    fig, axes = plt.subplots(2, 2, figsize=(10, 5.6), dpi=130, sharex=True,
+                             layout="constrained")
+    for trace, colour in ((early, EARLY_COLOUR), (late, LATE_COLOUR)):
+        steps = np.arange(trace.mean.shape[0])
+        for j in range(2):
+            axes[0, j].plot(steps, trace.mean[:, j], color=colour, lw=1.6, label=trace.label)
+            axes[1, j].plot(steps, trace.std[:, j], color=colour, lw=1.6, label=trace.label)
+    for j, name in enumerate(ACTION_LABELS):
+        axes[0, j].set_title(name)
+        axes[0, j].set_ylabel("μ")
+        axes[1, j].set_ylabel("σ")
+        axes[1, j].set_xlabel("step")
+        axes[1, j].set_ylim(bottom=0)
+        for i in range(2):
+            axes[i, j].grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)

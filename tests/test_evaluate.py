@@ -1,0 +1,232 @@
+"""Evaluation: Wilson intervals, fixed and paired episode sets, baselines, result files, CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from tests.tiny_run import flow_file, make_tiny_run
+from uavflow.envs.config import EnvConfig
+from uavflow.envs.testing import PAPER_BUILDINGS, paper_geometry_flow
+from uavflow.envs.vector import UrbanFlowVectorEnv
+from uavflow.errors import UavflowError
+from uavflow.evaluate import OUTCOMES, outcome_rates, run_episodes, summarise, wilson_interval
+from uavflow.evaluate.baselines import OccupancyGrid, make_baseline
+from uavflow.evaluate.evaluation import (
+    evaluate_baseline,
+    evaluate_run,
+    load_result,
+    load_trajectories,
+    write_result,
+)
+
+
+# -- statistics ------------------------------------------------------------------------------
+@pytest.mark.parametrize(("k", "n", "low", "high"), [
+    # Newcombe (1998), Stat. Med. 17:857, Table I, method 3 (Wilson score, no correction).
+    (81, 263, 0.2553, 0.3662), (15, 148, 0.0624, 0.1605), (0, 20, 0.0, 0.1611),
+    (1, 29, 0.0061, 0.1718),
+])
+def test_wilson_interval_matches_published_values(k, n, low, high):
+    lo, hi = wilson_interval(k, n)
+    assert lo == pytest.approx(low, abs=5e-5) and hi == pytest.approx(high, abs=5e-5)
+
+
+def test_wilson_interval_edges_and_bad_input():
+    assert wilson_interval(10, 10) == (pytest.approx(0.7225, abs=5e-5), 1.0)
+    assert wilson_interval(0, 1000)[0] == 0.0
+    lo, hi = wilson_interval(500, 1000)
+    assert lo == pytest.approx(1 - hi) and hi - lo == pytest.approx(2 * 0.0309, abs=2e-4)
+    for k, n in ((1, 0), (-1, 5), (6, 5)):
+        with pytest.raises(ValueError):
+            wilson_interval(k, n)
+
+
+def test_outcome_rates_sum_to_one_and_bracket_the_rate():
+    rng = np.random.default_rng(3)
+    for n in (1, 7, 250):
+        names = rng.choice(OUTCOMES, size=n, p=[0.6, 0.2, 0.15, 0.05])
+        rates = outcome_rates(names)
+        assert list(rates) == list(OUTCOMES)
+        assert sum(r.rate for r in rates.values()) == pytest.approx(1.0)
+        assert sum(r.k for r in rates.values()) == n
+        for r in rates.values():
+            assert 0.0 <= r.low <= r.rate <= r.high <= 1.0
+    with pytest.raises(ValueError):
+        outcome_rates(["success", "landed"])
+
+
+def test_summary_uses_successful_flights_only():
+    table = {"outcome": np.array(["success", "crash", "success"]),
+             "return": np.array([10.0, -50.0, 20.0]), "flight_time": np.array([2.0, 0.5, 4.0]),
+             "reward_step": np.array([-1.0, -2.0, -3.0])}
+    s = summarise(table)
+    assert s["successful"]["flight_time"] == {"mean": 3.0, "std": 1.0, "n": 2}
+    assert s["return"]["mean"] == pytest.approx(-20 / 3)
+    assert s["reward_terms"] == {"step": -2.0}
+
+
+# -- episodes, pairing, baselines (real env, still air) ----------------------------------------
+@pytest.fixture(scope="module")
+def still():
+    return paper_geometry_flow("still", frames=2)
+
+
+def _env(flow, n, **over):
+    return UrbanFlowVectorEnv(n, flow, EnvConfig.preset("default", speed_cap=2.0, **over))
+
+
+DRAWS = ("start_x", "start_y", "target_x", "target_y", "start_heading", "start_frame")
+
+
+def test_paired_evaluation_replays_the_same_draws(still):
+    env = _env(still, 10)
+    a = run_episodes(env, make_baseline("straight", env), 25, seed=7)
+    b = run_episodes(env, make_baseline("planner", env), 25, seed=7)
+    assert not np.array_equal(a.table["steps"], b.table["steps"])  # different flights ...
+    for key in DRAWS:  # ... of the same episodes
+        np.testing.assert_array_equal(a.table[key], b.table[key])
+    # More episodes extend the set without changing the first ones; another seed differs.
+    c = run_episodes(env, make_baseline("straight", env), 40, seed=7)
+    for key in DRAWS:
+        np.testing.assert_array_equal(a.table[key], c.table[key][:25])
+    d = run_episodes(env, make_baseline("straight", env), 25, seed=8)
+    assert not np.array_equal(a.table["start_x"], d.table["start_x"])
+    # Episode e is the single env's first episode of stream seed + e (here e < num_envs).
+    single = _env(still, 1)
+    single.reset(seed=7 + 3)
+    assert single.core.fs[0, 0] == pytest.approx(a.table["start_x"][3])
+
+
+def test_tables_and_trajectories_are_consistent(still):
+    env = _env(still, 8)
+    res = run_episodes(env, make_baseline("planner", env), 20, seed=1)
+    t, tr = res.table, res.trajectories
+    assert set(t["outcome"]) <= set(OUTCOMES) and len(t["outcome"]) == 20
+    np.testing.assert_allclose(t["return"], np.nansum(tr["reward"], axis=1), rtol=1e-5,
+                               atol=1e-4)
+    terms = sum(t[k] for k in t if k.startswith("reward_"))
+    np.testing.assert_allclose(t["return"], terms, atol=1e-6)
+    np.testing.assert_array_equal(t["steps"], tr["length"])
+    np.testing.assert_array_equal(tr["position"][:, 0, 0], t["start_x"])
+    for e in range(20):
+        n = t["steps"][e]
+        assert np.isfinite(tr["position"][e, : n + 1]).all()
+        assert np.isnan(tr["position"][e, n + 1:]).all()
+        seg = np.diff(tr["position"][e, : n + 1], axis=0)
+        assert np.hypot(seg[:, 0], seg[:, 1]).sum() == pytest.approx(t["path_length"][e])
+    assert sum(r["rate"] for r in res.summary["rates"].values()) == pytest.approx(1.0)
+
+
+def test_straight_crashes_into_building_1_from_below_its_height(still):
+    env = _env(still, 50)
+    res = run_episodes(env, make_baseline("straight", env), 100, seed=0)
+    t = res.table
+    assert (t["start_y"] < PAPER_BUILDINGS[0, 3]).all()  # every start is below building 1
+    crash = t["outcome"] == "crash"
+    assert crash.mean() >= 0.8
+    end = res.trajectories["position"][np.flatnonzero(crash), t["steps"][crash]]
+    x0, x1, _, y1 = PAPER_BUILDINGS[0]
+    assert ((end[:, 0] > x0 - 0.25) & (end[:, 0] <= x1) & (end[:, 1] <= y1)).all()
+
+
+def test_planner_succeeds_in_still_air(still):
+    env = _env(still, 50, max_steps=160)  # the tracking controller is slow, not the path
+    res = run_episodes(env, make_baseline("planner", env), 100, seed=0)
+    rates = res.summary["rates"]
+    assert rates["success"]["rate"] >= 0.85 and rates["crash"]["rate"] <= 0.08
+
+
+def test_planner_paths_avoid_the_inflated_buildings(still):
+    grid = OccupancyGrid(still, resolution=0.05, margin=0.3)
+    path = grid.shortest_path(np.array([-1.5, 0.5]), np.array([3.0, 0.5]))
+    assert path.max(axis=0)[1] > 1.0 + 0.25  # over building 1, with the margin
+    for p, q in zip(path[1:-2], path[2:-1], strict=True):
+        assert grid.visible(p, q)
+
+
+# -- runs: evaluation, files, CLI --------------------------------------------------------------
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("evalrun")
+    return make_tiny_run(d, flow_file(d, kind="waves"))
+
+
+def test_evaluate_run_is_deterministic_paired_and_written(run, tmp_path):
+    a = evaluate_run(run, "best", episodes=12, seed=3, num_envs=6)
+    b = evaluate_run(run, "last", episodes=12, seed=3, num_envs=6)
+    again = evaluate_run(run, "best", episodes=12, seed=3, num_envs=6)
+    for key in a.table:
+        np.testing.assert_array_equal(a.table[key], again.table[key])
+    base = evaluate_baseline("straight", run_dir=run, episodes=12, seed=3, num_envs=6)
+    few = evaluate_run(run, "best", episodes=4, seed=3, num_envs=6)  # on 4 sub-envs
+    for key in DRAWS:
+        np.testing.assert_array_equal(a.table[key], b.table[key])
+        np.testing.assert_array_equal(a.table[key], base.table[key])
+        np.testing.assert_array_equal(a.table[key][:4], few.table[key])
+    assert few.meta["num_envs"] == 6 and few.meta["sub_envs"] == 4
+    assert a.trajectories["std"].shape == (12, 80, 2)
+    assert np.all(np.nan_to_num(a.trajectories["std"]) >= 0)
+
+    paths = write_result(a, tmp_path)
+    doc = load_result(paths["json"])
+    assert doc["pilot"]["checkpoint"] == "best" and doc["seed"] == 3 and doc["episodes"] == 12
+    assert doc["flow"]["sha256"] and doc["env"]["max_steps"] == 80
+    with open(paths["episodes"], newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 12 and {r["outcome"] for r in rows} <= set(OUTCOMES)
+    assert float(rows[5]["return"]) == pytest.approx(a.table["return"][5])
+    traj = load_trajectories(paths["json"])
+    np.testing.assert_array_equal(traj["position"], a.trajectories["position"])
+    assert list(traj["outcome"]) == list(a.table["outcome"])
+
+
+def cli(monkeypatch, capsys, *args):
+    from uavflow.cli import main
+
+    monkeypatch.setattr(sys, "argv", ["uavflow", *map(str, args)])
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_cli_eval_json_and_table(run, monkeypatch, capsys):
+    code, out, err = cli(monkeypatch, capsys, "eval", run, "-n", "10", "--seed", "2", "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["episodes"] == 10 and (run / "eval" / f"{doc['name']}.json").is_file()
+    assert sum(r["k"] for r in doc["summary"]["rates"].values()) == 10
+    code, out, err = cli(monkeypatch, capsys, "eval", "--policy", "straight", "--flow",
+                         doc["flow"]["path"], "-n", "5", "--out", run.parent / "base")
+    assert code == 0, err
+    assert "success rate" in out and "crash rate" in out
+    assert (run.parent / "base" / "straight-flow-s0.json").is_file()
+
+
+def test_cli_bad_input_is_one_line_and_nonzero(run, tmp_path, monkeypatch, capsys):
+    other = flow_file(tmp_path, kind="waves", buildings=False)
+    cases = [
+        (("eval", tmp_path), "is not a run directory"),
+        (("eval", run, "--checkpoint", "step_99"), "has no checkpoint 'step_99'"),
+        (("eval", run, "--flow", other), "does not have the geometry"),
+        (("eval", "--policy", "zigzag", "--flow", other), "unknown policy"),
+        (("plot", tmp_path / "nope"), "is not a run directory"),
+    ]
+    for args, message in cases:
+        code, out, err = cli(monkeypatch, capsys, *args)
+        assert code != 0, args
+        assert message in err and len(err.strip().splitlines()) == 1, err
+        assert "Traceback" not in err
+
+
+def test_baseline_rejects_unknown_name(still):
+    with pytest.raises(UavflowError, match="unknown policy"):
+        evaluate_baseline("zigzag", still)
