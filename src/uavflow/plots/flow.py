@@ -12,12 +12,13 @@ from matplotlib.patches import Circle, Rectangle
 from uavflow.errors import UavflowError
 from uavflow.flow.dataset import FlowField
 from uavflow.io import atomic_path
-from uavflow.plots.style import FLOW_CMAP, OBSTACLE_COLOUR, plt
+from uavflow.plots.style import FLOW_CMAP, OBSTACLE_COLOUR, plt, save_figure
 
 COMPONENTS = ("u", "v", "speed", "vorticity")
 
 
-def _field(flow: FlowField, frame: int, component: str) -> np.ndarray:
+def field_values(flow: FlowField, frame: int, component: str) -> np.ndarray:
+    """One frame of ``component`` as a (y, x) array (0 inside solids)."""
     if component == "u":
         f = flow.u[frame]
     elif component == "v":
@@ -35,8 +36,9 @@ def _field(flow: FlowField, frame: int, component: str) -> np.ndarray:
     return np.where(flow.solid == 1, 0.0, f)
 
 
-def _limits(flow: FlowField, component: str, frames: np.ndarray) -> tuple[float, float]:
-    vals = np.concatenate([np.ravel(_field(flow, int(k), component)) for k in frames])
+def colour_limits(flow: FlowField, component: str, frames: np.ndarray) -> tuple[float, float]:
+    """Robust colour limits over ``frames`` (symmetric for u, v and vorticity)."""
+    vals = np.concatenate([np.ravel(field_values(flow, int(k), component)) for k in frames])
     vals = vals[np.isfinite(vals)] if vals.size else np.zeros(1)
     if component in ("v", "vorticity"):
         m = float(np.percentile(np.abs(vals), 99.5)) or 1.0
@@ -59,8 +61,8 @@ def draw_flow(
     """Draw one frame of ``component`` on ``ax`` with obstacles outlined; return the image."""
     if not 0 <= frame < flow.nt:
         raise UavflowError(f"frame {frame} out of range: the record has {flow.nt} frames")
-    data = _field(flow, frame, component)
-    lo, hi = vlim if vlim is not None else _limits(flow, component, np.array([frame]))
+    data = field_values(flow, frame, component)
+    lo, hi = vlim if vlim is not None else colour_limits(flow, component, np.array([frame]))
     xmin, xmax, ymin, ymax = flow.bounds
     hx, hy = flow.dx / 2, flow.dy / 2
     im = ax.imshow(data, origin="lower", extent=(xmin - hx, xmax + hx, ymin - hy, ymax + hy),
@@ -101,11 +103,10 @@ def render_flow_png(
         draw_flow(ax, flow, frame, component)
         t = float(flow.time[frame])
         ax.set_title(title or f"{flow.attrs.get('title', 'flow')} — t = {t:.3f} h/U∞")
-        with atomic_path(path, suffix=".png") as tmp:
-            fig.savefig(tmp, format="png")
-    finally:
+    except BaseException:
         plt.close(fig)
-    return Path(path)
+        raise
+    return save_figure(fig, path)
 
 
 def render_flow_animation(
@@ -130,12 +131,13 @@ def render_flow_animation(
         raise UavflowError(f"animation must end in .gif or .mp4, got {path.name!r}")
     fig, ax = _figure(flow)
     try:
-        vlim = _limits(flow, component, np.asarray(list(frames))[:: max(1, len(frames) // 20)])
+        sample = np.asarray(list(frames))[:: max(1, len(frames) // 20)]
+        vlim = colour_limits(flow, component, sample)
         im = draw_flow(ax, flow, frames[0], component, vlim=vlim)
         title = ax.set_title("")
 
         def update(k: int) -> tuple[Any, ...]:
-            im.set_data(_field(flow, k, component))
+            im.set_data(field_values(flow, k, component))
             t = float(flow.time[k])
             title.set_text(f"{flow.attrs.get('title', 'flow')} — t = {t:.3f} h/U∞")
             return im, title

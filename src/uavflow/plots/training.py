@@ -20,8 +20,7 @@ from typing import Any
 import numpy as np
 
 from uavflow.errors import UavflowError
-from uavflow.io import atomic_path
-from uavflow.plots.style import AGENT_COLOURS, plt
+from uavflow.plots.style import AGENT_COLOURS, plt, save_figure
 
 #: Smoothing factor of the exponential moving average, EMA_t = a v_t + (1 - a) EMA_{t-1}
 #: (the paper's definition), per iteration.
@@ -80,15 +79,6 @@ def _episodes_axis(metrics: Mapping[str, np.ndarray]) -> np.ndarray:
     return np.cumsum(np.nan_to_num(metrics["episodes"]))
 
 
-def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
-    try:
-        with atomic_path(path, suffix=".png") as tmp:
-            fig.savefig(tmp, format="png")
-    finally:
-        plt.close(fig)
-    return Path(path)
-
-
 def _return_panel(ax: Any, metrics: Mapping[str, np.ndarray], colour: str, label: str,
                   raw: bool = True) -> None:
     x = _episodes_axis(metrics)
@@ -134,7 +124,7 @@ def render_learning_curve(metrics: Mapping[str, np.ndarray], path: str | os.Path
     ax2.grid(alpha=0.3)
     if title:
         ax1.set_title(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 @dataclass(frozen=True)
@@ -206,7 +196,7 @@ def render_compare(specs: Sequence[CurveSpec], path: str | os.PathLike[str],
         table.scale(1.0, 1.3)
     if title:
         ax1.set_title(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _fmt_rate(r: Mapping[str, float]) -> str:
@@ -244,4 +234,4 @@ def render_mu_sigma(early: PolicyTrace, late: PolicyTrace, path: str | os.PathLi
     axes[0, 0].legend(fontsize=8)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)

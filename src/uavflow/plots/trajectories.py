@@ -19,8 +19,8 @@ from matplotlib.patches import Circle
 from uavflow.errors import UavflowError
 from uavflow.flow.dataset import FlowField
 from uavflow.io import atomic_path
-from uavflow.plots.flow import _field, _limits, draw_flow
-from uavflow.plots.style import plt
+from uavflow.plots.flow import colour_limits, draw_flow, field_values
+from uavflow.plots.style import plt, save_figure
 
 #: Line colours by outcome: they must stand out on the red-blue velocity map.
 OUTCOME_COLOURS = {"success": "#00b050", "crash": "black", "out_of_bounds": "#ff8c00",
@@ -96,15 +96,6 @@ def pick_episodes(outcomes: Sequence[str], count: int) -> list[int]:
     return sorted(chosen)
 
 
-def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
-    try:
-        with atomic_path(path, suffix=".png") as tmp:
-            fig.savefig(tmp, format="png")
-    finally:
-        plt.close(fig)
-    return Path(path)
-
-
 def render_trajectories(flow: FlowField, traj: Mapping[str, np.ndarray],
                         path: str | os.PathLike[str], episodes: Sequence[int] | None = None,
                         max_episodes: int = 40, title: str | None = None) -> Path:
@@ -125,7 +116,7 @@ def render_trajectories(flow: FlowField, traj: Mapping[str, np.ndarray],
     _legend(ax, outcomes[shown])
     ax.set_title(title or f"{len(shown)} evaluation episodes — streamwise velocity at "
                  f"t = {float(flow.time[frame]):.2f} h/U∞")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def render_trajectory_panels(flow: FlowField, traj: Mapping[str, np.ndarray],
@@ -140,7 +131,7 @@ def render_trajectory_panels(flow: FlowField, traj: Mapping[str, np.ndarray],
     cols = 2 if len(shown) > 1 else 1
     rows = int(np.ceil(len(shown) / cols))
     fig, axes = _figure(flow, rows, cols)
-    vlim = _limits(flow, "u", np.unique(np.asarray(traj["start_frame"])[shown]))
+    vlim = colour_limits(flow, "u", np.unique(np.asarray(traj["start_frame"])[shown]))
     im = None
     for ax, e, letter in zip(axes.flat, shown, "abcd", strict=False):
         frame = int(traj["start_frame"][e])
@@ -153,7 +144,7 @@ def render_trajectory_panels(flow: FlowField, traj: Mapping[str, np.ndarray],
     fig.colorbar(im, ax=axes, label="u / U∞", shrink=0.8, pad=0.01)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def render_episode_animation(flow: FlowField, traj: Mapping[str, np.ndarray], episode: int,
@@ -176,7 +167,7 @@ def render_episode_animation(flow: FlowField, traj: Mapping[str, np.ndarray], ep
     fig, axes = _figure(flow, dpi=dpi)
     ax = axes[0, 0]
     try:
-        vlim = _limits(flow, "u", np.unique(frames))
+        vlim = colour_limits(flow, "u", np.unique(frames))
         im = draw_flow(ax, flow, frames[0], "u", vlim=vlim)
         ax.plot(p[0, 0], p[0, 1], ls="none", **START_STYLE)
         tx, ty = traj["target"][episode]
@@ -194,7 +185,7 @@ def render_episode_animation(flow: FlowField, traj: Mapping[str, np.ndarray], ep
         fig.set_layout_engine("none")  # freeze the layout: the frames only change data
         images = []
         for i in range(p.shape[0]):  # one render per frame, straight from the canvas
-            im.set_data(_field(flow, frames[i], "u"))
+            im.set_data(field_values(flow, frames[i], "u"))
             trail.set_data(p[: i + 1, 0], p[: i + 1, 1])
             uav.set_data([p[i, 0]], [p[i, 1]])
             arrow.set_offsets([p[i]])
