@@ -191,6 +191,24 @@ class Agent:
     env_steps: int
     iteration: int
 
+    def _bind(self, config: Any, env: gym.vector.VectorEnv, seed: int) -> None:
+        """Set up what every agent has: spaces, normaliser, random streams, collector."""
+        if env.num_envs != config.num_envs:
+            raise ValueError(f"env has {env.num_envs} sub-envs, config wants {config.num_envs}")
+        self.config = config
+        self.env = env
+        self.scaler = ActionScaler(env.single_action_space)
+        self.obs_dim = int(np.prod(env.single_observation_space.shape))
+        self.act_dim = self.scaler.dim
+        self.normalizer = RunningNormalizer(self.obs_dim, enabled=config.obs_norm)
+        self.gen = torch.Generator().manual_seed(seed)
+        self.np_rng = np.random.default_rng(seed)
+        self.collector = Collector(env)
+        self.names = outcome_names(env)
+        self.window = EpisodeWindow(self.names)
+        self.env_steps = 0
+        self.iteration = 0
+
     def train_iteration(self) -> dict[str, float]:
         """Collect data and update once; return the iteration's metrics."""
         raise NotImplementedError

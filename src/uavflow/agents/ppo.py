@@ -21,9 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from uavflow.agents.base import (
-    ActionScaler,
     Agent,
-    EpisodeWindow,
     Policy,
     gaussian_entropy,
     gaussian_logp,
@@ -33,8 +31,7 @@ from uavflow.agents.base import (
 )
 from uavflow.agents.buffers import compute_gae
 from uavflow.agents.config import PPOConfig, PPOLSTMConfig
-from uavflow.agents.normalizer import RunningNormalizer
-from uavflow.agents.rollout import Collector, outcome_names, summarize
+from uavflow.agents.rollout import summarize
 
 
 class GaussianHeads(nn.Module):
@@ -81,26 +78,12 @@ class PPOAgent(Agent):
 
     def __init__(self, config: PPOConfig | PPOLSTMConfig, env: gym.vector.VectorEnv,
                  seed: int) -> None:
-        if env.num_envs != config.num_envs:
-            raise ValueError(f"env has {env.num_envs} sub-envs, config wants {config.num_envs}")
-        self.config = config
-        self.env = env
-        self.scaler = ActionScaler(env.single_action_space)
-        self.obs_dim = int(np.prod(env.single_observation_space.shape))
-        self.act_dim = self.scaler.dim
+        self._bind(config, env, seed)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.net = self._make_net()
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr, eps=1e-5,
                                           fused=True)
-        self.normalizer = RunningNormalizer(self.obs_dim, enabled=config.obs_norm)
-        self.gen = torch.Generator().manual_seed(seed)
-        self.np_rng = np.random.default_rng(seed)
-        self.collector = Collector(env)
-        self.names = outcome_names(env)
-        self.window = EpisodeWindow(self.names)
-        self.env_steps = 0
-        self.iteration = 0
 
     # -- the parts ppo_lstm overrides ------------------------------------------------------
     def _make_net(self) -> nn.Module:

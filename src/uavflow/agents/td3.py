@@ -12,22 +12,18 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import torch
 from torch import nn
 
 from uavflow.agents.base import (
-    ActionScaler,
     Agent,
-    EpisodeWindow,
     Policy,
     load_rng_state,
     rng_state,
 )
 from uavflow.agents.buffers import ReplayBuffer
 from uavflow.agents.config import TD3Config
-from uavflow.agents.normalizer import RunningNormalizer
-from uavflow.agents.rollout import Collector, outcome_names, summarize
+from uavflow.agents.rollout import summarize
 
 
 def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
@@ -58,13 +54,7 @@ class TD3Agent(Agent):
     algo = "td3"
 
     def __init__(self, config: TD3Config, env: gym.vector.VectorEnv, seed: int) -> None:
-        if env.num_envs != config.num_envs:
-            raise ValueError(f"env has {env.num_envs} sub-envs, config wants {config.num_envs}")
-        self.config = config
-        self.env = env
-        self.scaler = ActionScaler(env.single_action_space)
-        self.obs_dim = int(np.prod(env.single_observation_space.shape))
-        self.act_dim = self.scaler.dim
+        self._bind(config, env, seed)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.actor = mlp([self.obs_dim, *config.hidden, self.act_dim], nn.Tanh())
@@ -75,14 +65,6 @@ class TD3Agent(Agent):
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.lr_critic,
                                            fused=True)
         self.replay = ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim)
-        self.normalizer = RunningNormalizer(self.obs_dim, enabled=config.obs_norm)
-        self.gen = torch.Generator().manual_seed(seed)
-        self.np_rng = np.random.default_rng(seed)
-        self.collector = Collector(env)
-        self.names = outcome_names(env)
-        self.window = EpisodeWindow(self.names)
-        self.env_steps = 0
-        self.iteration = 0
         self.updates = 0
         self.update_debt = 0.0
 
