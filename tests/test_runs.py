@@ -202,13 +202,18 @@ def test_example_configs_resolve(example, flow_file):
 
 
 def test_tensorboard_without_the_extra_is_a_clean_error(flow_file, tmp_path, monkeypatch, capsys):
-    try:
-        import tensorboard  # noqa: F401
-    except ImportError:
-        code, err = _cli(monkeypatch, capsys, "train", "--algo", "ppo", "--flow", flow_file,
-                         "--runs-dir", tmp_path / "runs", "--tensorboard")
-        assert code == 2 and "tensorboard" in err and not (tmp_path / "runs").exists()
-    else:
-        trainer = start_run(prepare(spec("ppo", 80, tensorboard=True), flow=flow_file), tmp_path)
-        trainer.run()
-        assert any((trainer.run_dir / "tensorboard").iterdir())
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # import now fails
+    code, err = _cli(monkeypatch, capsys, "train", "--algo", "ppo", "--flow", flow_file,
+                     "--runs-dir", tmp_path / "runs", "--tensorboard")
+    assert code == 2 and "tensorboard" in err and not (tmp_path / "runs").exists()
+
+
+def test_tensorboard_writes_scalars(flow_file, tmp_path):
+    pytest.importorskip("tensorboard", reason="the tensorboard extra is not installed")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    trainer = start_run(prepare(spec("ppo", 80, tensorboard=True), flow=flow_file), tmp_path)
+    trainer.run()
+    events = EventAccumulator(str(trainer.run_dir / "tensorboard"))
+    events.Reload()
+    assert events.Tags()["scalars"], "no scalars were logged"
