@@ -18,12 +18,13 @@ from uavflow.cli import flow as _flow  # noqa: E402,F401  isort: skip
 from uavflow.cli import train as _train  # noqa: E402,F401  isort: skip
 from uavflow.cli import ingest as _ingest  # noqa: E402,F401  isort: skip
 from uavflow.cli import evaluate as _evaluate  # noqa: E402,F401  isort: skip
+from uavflow.cli import validate as _validate  # noqa: E402,F401  isort: skip
 
 
 def main() -> None:
     """Console-script entry point."""
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)  # a typer.Exit(n) comes back as n
     except UavflowError as exc:
         err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         sys.exit(2)
@@ -42,6 +43,8 @@ def main() -> None:
             exc.show()
             sys.exit(exc.exit_code)
         raise
+    if isinstance(code, int) and code:
+        sys.exit(code)
 
 
 __all__ = ["app", "main"]
