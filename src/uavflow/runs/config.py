@@ -7,6 +7,10 @@ preset selectors::
      "env": {"preset": "default", "max_steps": 80}, "agent": {"lr": 3e-4},
      "training": {"total_steps": 200000}}
 
+``env_kind`` picks the environment: ``"urban"`` (default; ``env`` is an env preset name
+plus :class:`~uavflow.envs.config.EnvConfig` overrides) or ``"zermelo"`` (``env`` holds
+:class:`~uavflow.envs.zermelo.ZermeloConfig` fields; there are no presets).
+
 Resolution order (later wins): agent/env preset < config file < ``--set key=value`` (dotted,
 value parsed as JSON, else taken as a string) < explicit CLI flags (``--flow``, ``--steps``,
 ``--seed``). Any unknown key or wrong type is a :class:`~uavflow.errors.ConfigError`.
@@ -14,16 +18,23 @@ value parsed as JSON, else taken as a string) < explicit CLI flags (``--flow``, 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 from uavflow import __version__
 from uavflow.agents.config import CONFIG_CLASSES, AgentConfig, _preset_values
 from uavflow.envs.config import EnvConfig
+from uavflow.envs.zermelo import ZermeloConfig
 from uavflow.errors import ConfigError
+
+EnvKind = Literal["urban", "zermelo"]
+ENV_CLASSES: dict[str, type[EnvConfig | ZermeloConfig]] = {"urban": EnvConfig,
+                                                            "zermelo": ZermeloConfig}
+_ZERMELO = TypeAdapter(ZermeloConfig)  # type-checks the fields of the plain dataclass
 
 
 class _Frozen(BaseModel):
@@ -55,11 +66,37 @@ class RunConfig(_Frozen):
     seed: int = 0
     flow: FlowRef
     eval_flow: FlowRef
-    env: EnvConfig
-    eval_env: EnvConfig
+    env_kind: EnvKind = "urban"
+    env: EnvConfig | ZermeloConfig
+    eval_env: EnvConfig | ZermeloConfig
     agent: AgentConfig
     training: TrainingConfig = TrainingConfig()
     uavflow_version: str = __version__
+
+    @model_validator(mode="before")
+    @classmethod
+    def _envs_of_kind(cls, data: Any) -> Any:
+        # Parse env sections by env_kind, not by trying both classes of the union.
+        if isinstance(data, dict) and data.get("env_kind", "urban") in ENV_CLASSES:
+            kind = data.get("env_kind", "urban")
+            data = {**data, **{k: _load_env(kind, data[k]) for k in ("env", "eval_env")
+                               if isinstance(data.get(k), dict)}}
+        return data
+
+    @model_validator(mode="after")
+    def _envs_match_kind(self) -> RunConfig:
+        want = ENV_CLASSES[self.env_kind]
+        for name in ("env", "eval_env"):
+            if not isinstance(getattr(self, name), want):
+                raise ValueError(f"{name} must be a {want.__name__} for env_kind "
+                                 f"{self.env_kind!r}")
+        return self
+
+
+def _load_env(kind: str, data: dict[str, Any]) -> EnvConfig | ZermeloConfig:
+    if kind == "urban":
+        return EnvConfig.model_validate(data)
+    return _ZERMELO.validate_python(dataclasses.asdict(ZermeloConfig.load(data)))
 
 
 def _error(exc: ValidationError, prefix: str = "") -> ConfigError:
@@ -104,11 +141,17 @@ def apply_sets(spec: dict[str, Any], sets: list[str]) -> dict[str, Any]:
     return out
 
 
-def _env_config(spec: Any, where: str) -> EnvConfig:
+def _env_config(kind: str, spec: Any, where: str) -> EnvConfig | ZermeloConfig:
+    if spec is not None and not isinstance(spec, dict):
+        raise ConfigError(f"invalid config at {where}: must be an object")
     spec = dict(spec or {})
-    preset = spec.pop("preset", "default")
     try:
+        if kind == "zermelo":
+            return _load_env(kind, spec)
+        preset = spec.pop("preset", "default")
         return EnvConfig.preset(preset, **spec)
+    except ValidationError as exc:
+        raise _error(exc, where) from None
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 
@@ -120,8 +163,8 @@ def resolve(
 ) -> RunConfig:
     """The RunConfig for a user spec (after ``--set`` and CLI flags were merged into it)."""
     spec = dict(spec)
-    known = {"algo", "preset", "seed", "flow", "eval_flow", "env", "eval_env", "agent",
-             "training"}
+    known = {"algo", "preset", "seed", "flow", "eval_flow", "env_kind", "env", "eval_env",
+             "agent", "training"}
     unknown = sorted(set(spec) - known)
     if unknown:
         raise ConfigError(f"invalid config: unknown key(s) {unknown}; known: {sorted(known)}")
@@ -139,12 +182,16 @@ def resolve(
         agent = CONFIG_CLASSES[algo].model_validate(agent_dict)
     except ValidationError as exc:
         raise _error(exc, "agent") from None
-    env = _env_config(spec.get("env"), "env")
-    eval_env = _env_config(spec["eval_env"], "eval_env") if "eval_env" in spec else env
+    kind = spec.get("env_kind", "urban")
+    if kind not in ENV_CLASSES:
+        raise ConfigError(f"unknown env_kind {kind!r}; choose one of {', '.join(ENV_CLASSES)}")
+    env = _env_config(kind, spec.get("env"), "env")
+    eval_env = _env_config(kind, spec["eval_env"], "eval_env") if "eval_env" in spec else env
     try:
         return RunConfig.model_validate({
             "algo": algo, "seed": spec.get("seed", 0), "flow": flow_ref,
-            "eval_flow": eval_flow_ref, "env": env, "eval_env": eval_env, "agent": agent,
+            "eval_flow": eval_flow_ref, "env_kind": kind, "env": env, "eval_env": eval_env,
+            "agent": agent,
             "training": spec.get("training") or {},
         })
     except ValidationError as exc:

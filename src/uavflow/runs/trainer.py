@@ -45,6 +45,8 @@ import torch
 
 from uavflow.agents import Agent, Policy, evaluate, make_agent
 from uavflow.agents.rollout import OUTCOME_NAMES, summarize
+from uavflow.envs.config import EnvConfig
+from uavflow.envs.zermelo import ZermeloConfig, ZermeloVectorEnv
 from uavflow.errors import ConfigError, UavflowError
 from uavflow.flow.dataset import FlowField, open_flow
 from uavflow.io import atomic_write_json, atomic_write_text, sha256_file
@@ -88,7 +90,11 @@ class Prepared:
     eval_flow: FlowField
 
 
-def make_env(flow: FlowField | str, env_config, num_envs: int) -> gym.vector.VectorEnv:
+def make_env(flow: FlowField | str, env_config: EnvConfig | ZermeloConfig, num_envs: int
+             ) -> gym.vector.VectorEnv:
+    """The batched env the config is for: Zermelo for a ZermeloConfig, else urban."""
+    if isinstance(env_config, ZermeloConfig):
+        return ZermeloVectorEnv(num_envs, flow, env_config)
     from uavflow.envs import UrbanFlowVectorEnv
 
     return UrbanFlowVectorEnv(num_envs, flow, env_config)
