@@ -217,3 +217,17 @@ def test_tensorboard_writes_scalars(flow_file, tmp_path):
     events = EventAccumulator(str(trainer.run_dir / "tensorboard"))
     events.Reload()
     assert events.Tags()["scalars"], "no scalars were logged"
+
+
+def test_anneal_lr_follows_the_run_length(flow_file, tmp_path):
+    import csv
+
+    s = spec("ppo", 160)
+    s["agent"] = {**s["agent"], "anneal_lr": True}
+    trainer = start_run(prepare(s, flow=flow_file), tmp_path)
+    trainer.run()
+    with open(trainer.run_dir / "metrics.csv") as fh:
+        lrs = [float(row["lr"]) for row in csv.DictReader(fh)]
+    base = trainer.config.agent.lr
+    assert lrs[0] == pytest.approx(base) and len(lrs) >= 2
+    assert all(b < a for a, b in zip(lrs, lrs[1:], strict=False)), lrs

@@ -208,6 +208,8 @@ class Agent:
         self.window = EpisodeWindow(self.names)
         self.env_steps = 0
         self.iteration = 0
+        # The run's planned length, for schedules such as anneal_lr (set by learn or the trainer).
+        self.total_steps: int | None = None
 
     def train_iteration(self) -> dict[str, float]:
         """Collect data and update once; return the iteration's metrics."""

@@ -200,7 +200,7 @@ class PPOAgent(Agent):
 
     def train_iteration(self) -> dict[str, float]:
         cfg = self.config
-        if cfg.anneal_lr and getattr(self, "total_steps", None):
+        if cfg.anneal_lr and self.total_steps:
             frac = max(0.0, 1.0 - self.env_steps / self.total_steps)
             for group in self.optimizer.param_groups:
                 group["lr"] = cfg.lr * frac

@@ -242,6 +242,7 @@ class Trainer:
         self.eval_env = make_env(prepared.eval_flow, cfg.eval_env,
                                  min(cfg.training.eval_envs, cfg.training.eval_episodes))
         self.agent: Agent = make_agent(cfg.agent, self.env, cfg.seed)
+        self.agent.total_steps = cfg.training.total_steps
         self.best: tuple[float, float] | None = None
         self.rows: list[dict[str, Any]] = []
         self.timing: list[dict[str, Any]] = []
