@@ -57,6 +57,15 @@ def test_registration_make_and_make_vec():
     assert obs.shape == (3, 12)
 
 
+def test_single_envs_on_one_record_share_its_packed_flow():
+    # SB3's DummyVecEnv makes N single envs: they must not hold N copies of the record.
+    envs = [gym.make("uavflow/UrbanFlow-v0", flow=FLOW).unwrapped for _ in range(3)]
+    assert envs[0].core.uv is envs[1].core.uv is envs[2].core.uv
+    other = UrbanFlowEnv(paper_geometry_flow("waves"))
+    assert other.core.uv is not envs[0].core.uv
+    np.testing.assert_array_equal(other.core.uv, envs[0].core.uv)
+
+
 def test_default_flow_is_the_builtin_training_record(monkeypatch, tmp_path):
     builtin = pytest.importorskip("uavflow.flow.builtin")
     path = tmp_path / "train.nc"

@@ -20,6 +20,7 @@ Everything here is ``@njit`` on scalars so the fused step kernel can inline it.
 from __future__ import annotations
 
 import math
+import weakref
 
 import numpy as np
 from numba import njit
@@ -30,6 +31,21 @@ from uavflow.flow.dataset import FlowField
 G_X0, G_Y0, G_T0, G_DX, G_DY, G_DT, G_NX, G_NY, G_NT, G_PX, G_PY, G_WRAP = range(12)
 GRID_SIZE = 12
 
+# Packed (u, v) per open FlowField: N single envs on one record (SB3's DummyVecEnv) share
+# one copy instead of holding N (64 envs x 70 MB for the built-in flow). The kernels only read it.
+_PACKED: dict[int, tuple[weakref.ref, np.ndarray]] = {}
+
+
+def _packed_uv(flow: FlowField) -> np.ndarray:
+    hit = _PACKED.get(id(flow))
+    if hit is not None and hit[0]() is flow:
+        return hit[1]
+    uv = np.stack([flow.u, flow.v], axis=-1).transpose(1, 2, 0, 3)
+    uv = np.ascontiguousarray(uv, dtype=np.float32).reshape(-1)
+    _PACKED[id(flow)] = (weakref.ref(flow), uv)
+    weakref.finalize(flow, _PACKED.pop, id(flow), None)
+    return uv
+
 
 def flow_arrays(flow: FlowField, time_mode: str) -> tuple[np.ndarray, np.ndarray]:
     """``(uv, grid)`` for the kernels: float32 (u, v) flattened as
@@ -38,8 +54,7 @@ def flow_arrays(flow: FlowField, time_mode: str) -> tuple[np.ndarray, np.ndarray
     Time varies fastest: consecutive frames of a node share a cache line, and an
     environment advances about one frame per step, so its next step mostly reads
     lines it has just read (this is what keeps a large record from being memory bound)."""
-    uv = np.stack([flow.u, flow.v], axis=-1).transpose(1, 2, 0, 3)
-    uv = np.ascontiguousarray(uv, dtype=np.float32).reshape(-1)
+    uv = _packed_uv(flow)
     grid = np.zeros(GRID_SIZE)
     grid[[G_X0, G_Y0, G_T0]] = flow.x[0], flow.y[0], flow.time[0]
     grid[[G_DX, G_DY, G_DT]] = flow.dx, flow.dy, flow.dt
