@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import csv
 import json
-import sys
 
 import numpy as np
 import pytest
 
+from tests.cli_helpers import run_cli
 from tests.tiny_run import flow_file, make_tiny_run
 from uavflow.envs.config import EnvConfig
 from uavflow.envs.testing import PAPER_BUILDINGS, paper_geometry_flow
@@ -185,26 +185,15 @@ def test_evaluate_run_is_deterministic_paired_and_written(run, tmp_path):
     assert list(traj["outcome"]) == list(a.table["outcome"])
 
 
-def cli(monkeypatch, capsys, *args):
-    from uavflow.cli import main
-
-    monkeypatch.setattr(sys, "argv", ["uavflow", *map(str, args)])
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_cli_eval_json_and_table(run, monkeypatch, capsys):
-    code, out, err = cli(monkeypatch, capsys, "eval", run, "-n", "10", "--seed", "2", "--json")
+    code, out, err = run_cli(monkeypatch, capsys, "eval", run, "-n", "10", "--seed", "2", "--json")
     assert code == 0, err
     doc = json.loads(out)
     assert doc["episodes"] == 10 and (run / "eval" / f"{doc['name']}.json").is_file()
     assert sum(r["k"] for r in doc["summary"]["rates"].values()) == 10
-    code, out, err = cli(monkeypatch, capsys, "eval", "--policy", "straight", "--flow",
+    code, out, err = run_cli(monkeypatch, capsys, "eval", "--policy", "straight", "--flow",
                          doc["flow"]["path"], "-n", "5", "--out", run.parent / "base")
     assert code == 0, err
     assert "success rate" in out and "crash rate" in out
@@ -221,7 +210,7 @@ def test_cli_bad_input_is_one_line_and_nonzero(run, tmp_path, monkeypatch, capsy
         (("plot", tmp_path / "nope"), "is not a run directory"),
     ]
     for args, message in cases:
-        code, out, err = cli(monkeypatch, capsys, *args)
+        code, out, err = run_cli(monkeypatch, capsys, *args)
         assert code != 0, args
         assert message in err and len(err.strip().splitlines()) == 1, err
         assert "Traceback" not in err

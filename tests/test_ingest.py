@@ -12,8 +12,8 @@ import netCDF4
 import numpy as np
 import pytest
 
+from tests.cli_helpers import run_cli
 from tests.test_nek5000 import _write_parts, analytic_velocity, box_mesh, nek_data
-from uavflow.cli import main
 from uavflow.errors import UavflowError
 from uavflow.flow.dataset import make_flow_dataset, open_flow, save_flow, validate_flow
 from uavflow.flow.ingest import (
@@ -35,16 +35,6 @@ SEM_TOL = 2e-4
 LINEAR_TOL = 2e-2  # barycentric (scattered points, node spacing ~0.1)
 
 
-def cli(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
-    """Run the real entry point in-process: (exit code, stdout, stderr)."""
-    monkeypatch.setattr(sys, "argv", ["uavflow", *args])
-    code = 0
-    try:
-        main()
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def exact(x: np.ndarray, y: np.ndarray, t: float = 0.0, z: float | None = None):
@@ -367,7 +357,7 @@ def _bad_inputs(tmp_path: Path) -> dict[str, tuple[list[Path], str]]:
 def test_bad_input_one_line_and_no_output(tmp_path, monkeypatch, capsys):
     for what, (paths, message) in _bad_inputs(tmp_path).items():
         out = tmp_path / "out" / f"{what}.nc"
-        code, _, err = cli(monkeypatch, capsys, "ingest", *map(str, paths), "-o", str(out),
+        code, _, err = run_cli(monkeypatch, capsys, "ingest", *map(str, paths), "-o", str(out),
                            "--no-progress")
         assert code == 2, what
         assert err.startswith("error:") and message in err, (what, err)
@@ -382,19 +372,19 @@ def test_cli_options_and_refusals(tmp_path, monkeypatch, capsys):
     out = tmp_path / "f.nc"
     args = ["ingest", *map(str, src), "-o", str(out), "--no-progress", "--nx", "51",
             "--ny", "26", "--every", "2", "--obstacle", "1,1.5,0,1", "--title", "demo"]
-    code, stdout, err = cli(monkeypatch, capsys, *args)
+    code, stdout, err = run_cli(monkeypatch, capsys, *args)
     assert code == 0, err
     assert "wrote" in stdout and "2 frame(s) on 51 x 26, 1 obstacle(s)" in stdout
     flow = open_flow(out)
     assert flow.attrs["title"] == "demo" and not validate_flow(flow.to_dataset())
     assert json.loads(flow.attrs["provenance"])["command"].endswith(" ".join(args))
-    code, _, err = cli(monkeypatch, capsys, *args)
+    code, _, err = run_cli(monkeypatch, capsys, *args)
     assert code == 2 and "exists; pass --force" in err
     for bad, msg in [(["--bounds", "1,2,3"], "--bounds takes 4"),
                      (["--frames", "5"], "--frames takes START:STOP"),
                      (["--frames", "7:"], "no snapshots selected"),
                      (["--format", "vtk"], "unknown format")]:
-        code, _, err = cli(monkeypatch, capsys, "ingest", *map(str, src), "-o",
+        code, _, err = run_cli(monkeypatch, capsys, "ingest", *map(str, src), "-o",
                            str(tmp_path / "g.nc"), "--no-progress", *bad)
         assert code == 2 and msg in err, (bad, err)
         assert not (tmp_path / "g.nc").exists()

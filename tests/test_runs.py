@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.cli_helpers import run_cli
 from uavflow.envs.testing import paper_geometry_flow
 from uavflow.errors import ConfigError
 from uavflow.flow.dataset import save_flow
@@ -116,12 +117,8 @@ def test_ctrl_c_checkpoints_and_resumes(flow_file, tmp_path):
 
 
 def _cli(monkeypatch, capsys, *args) -> tuple[int, str]:
-    from uavflow.cli import main
-
-    monkeypatch.setattr(sys, "argv", ["uavflow", *map(str, args)])
-    with pytest.raises(SystemExit) as exc:
-        main()
-    return exc.value.code, capsys.readouterr().err
+    code, _out, err = run_cli(monkeypatch, capsys, *args)
+    return code, err
 
 
 @pytest.mark.parametrize("args, message", [

@@ -4,31 +4,18 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 
 import numpy as np
 import pytest
 from PIL import Image
 
 import uavflow.validate as validate
-from uavflow.cli import main
+from tests.cli_helpers import run_cli
 from uavflow.errors import ConfigError
 from uavflow.flow import FlowField
 from uavflow.flow.analytic import taylor_green_flow, uniform_flow
 from uavflow.flow.dataset import save_flow
 from uavflow.runs import load_policy, load_run_config, prepare, resume_run, start_run
-
-
-def cli(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
-    """Run the real entry point in-process (so monkeypatches apply): (exit code, out, err)."""
-    monkeypatch.setattr(sys, "argv", ["uavflow", *args])
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.fixture(scope="module")
@@ -50,9 +37,9 @@ def test_closed_forms_hold():
 
 def test_end_to_end_report_figure_and_exit_codes(weak_current, tmp_path, monkeypatch, capsys):
     runs = tmp_path / "runs"
-    code, out, err = cli(monkeypatch, capsys, "validate", "zermelo", "--flow", str(weak_current),
-                         *TINY, "--runs-dir", str(runs), "--min-success", "0",
-                         "--max-ratio", "100", "--json")
+    code, out, err = run_cli(monkeypatch, capsys, "validate", "zermelo", "--flow",
+                             str(weak_current), *TINY, "--runs-dir", str(runs),
+                             "--min-success", "0", "--max-ratio", "100", "--json")
     assert code == 0, err
     rep = json.loads(out)
     assert rep["passed"] and all(rep["checks"].values())
@@ -74,7 +61,7 @@ def test_end_to_end_report_figure_and_exit_codes(weak_current, tmp_path, monkeyp
     # (determinism from the seed). The closed forms passed above; skip their 5 s here.
     checks = [validate.ClosedFormCheck(**c) for c in rep["closed_forms"]]
     monkeypatch.setattr(validate, "closed_form_checks", lambda: checks)
-    code, out, _ = cli(monkeypatch, capsys, "validate", "zermelo", "--flow", str(weak_current),
+    code, out, _ = run_cli(monkeypatch, capsys, "validate", "zermelo", "--flow", str(weak_current),
                        *TINY, "--runs-dir", str(runs), "--max-ratio", "1.0", "--json")
     again = json.loads(out)
     assert code == 1 and not again["passed"] and not again["checks"]["mean_ratio"]
@@ -90,7 +77,7 @@ def test_perturbed_on_fails_the_closed_forms_loudly(tmp_path, monkeypatch, capsy
 
     monkeypatch.setattr(validate, "solve_zermelo_many", off_by_1e5)
     flow = save_flow(taylor_green_flow(0.5, n=32), tmp_path / "tg.nc")
-    code, out, _ = cli(monkeypatch, capsys, "validate", "zermelo", "--flow", str(flow),
+    code, out, _ = run_cli(monkeypatch, capsys, "validate", "zermelo", "--flow", str(flow),
                        "--agent", "ppo-lstm", "--pairs", "2", "--steps", "100", "--quiet",
                        "--runs-dir", str(tmp_path / "runs"), "--min-success", "0",
                        "--max-ratio", "1e9")
@@ -109,7 +96,7 @@ def test_perturbed_on_fails_the_closed_forms_loudly(tmp_path, monkeypatch, capsy
     (("--pairs", "0"), "must be >= 1"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, message, tmp_path, monkeypatch, capsys):
-    code, out, err = cli(monkeypatch, capsys, "validate", "zermelo", *args, "--quiet",
+    code, out, err = run_cli(monkeypatch, capsys, "validate", "zermelo", *args, "--quiet",
                          "--runs-dir", str(tmp_path))
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not any(tmp_path.iterdir())  # nothing written
