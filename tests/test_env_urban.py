@@ -79,11 +79,12 @@ def test_default_flow_is_the_builtin_training_record(monkeypatch, tmp_path):
     assert env.observation_space.contains(obs)
 
 
-def test_real_default_flow_when_cached():
-    builtin = pytest.importorskip("uavflow.flow.builtin")
-    path = builtin.default_flow_paths()["train"]
-    if not path.exists():
-        pytest.skip("the built-in flow is not generated yet (uavflow flow ... builds it)")
+def test_real_default_flow():
+    # Generates the built-in records on a fresh machine (about a minute, once per cache).
+    from uavflow.flow.builtin import default_flow_path
+
+    path = default_flow_path("train", progress=False)
+    assert default_flow_path("heldout", progress=False).exists()
     env = gym.make("uavflow/UrbanFlow-v0", config="paper")
     assert env.unwrapped.flow.path == path
     env.reset(seed=0)
