@@ -1,4 +1,4 @@
-"""Gymnasium environments: urban navigation (single and natively batched).
+"""Gymnasium environments: urban navigation and Zermelo (single and natively batched).
 
 Importing this package registers the environments with Gymnasium by string
 entry points, so it stays cheap (numba and the kernels load on first use):
@@ -6,6 +6,8 @@ entry points, so it stays cheap (numba and the kernels load on first use):
 - ``"uavflow/UrbanFlow-v0"``: :class:`UrbanFlowEnv`, with ``vector_entry_point``
   :class:`UrbanFlowVectorEnv` for ``gymnasium.make_vec(...,
   vectorization_mode="vector_entry_point")``.
+- ``"uavflow/Zermelo-v0"``: :class:`uavflow.envs.zermelo.ZermeloEnv`, with
+  ``vector_entry_point`` :class:`uavflow.envs.zermelo.ZermeloVectorEnv`.
 """
 
 from __future__ import annotations
