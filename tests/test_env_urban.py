@@ -54,7 +54,45 @@ def test_registration_make_and_make_vec():
                         flow=FLOW)
     assert isinstance(venv.unwrapped, UrbanFlowVectorEnv) and venv.num_envs == 3
     obs, _ = venv.reset(seed=0)
-    assert obs.shape == (3, 12)
+    assert obs.shape == (3, 17)
+
+
+def test_motion_sensors_report_the_state_in_the_heading_frame():
+    from gymnasium.utils.env_checker import check_env
+
+    from uavflow.envs.kernel import F_OM, F_T, F_TH, F_VX, F_VY
+    from uavflow.flow.sampler import FlowSampler
+
+    cfg = EnvConfig.preset("paper", sensors={"motion": True}, start_frames=(0, 20))
+    env = UrbanFlowEnv(FLOW, cfg)
+    assert env.observation_space.shape == (17,)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*symmetric and normalized")
+        check_env(env, skip_render_check=True)
+    plain = UrbanFlowEnv(FLOW, EnvConfig.preset("paper", start_frames=(0, 20)))
+    sampler = FlowSampler(FLOW, cfg.time_mode)
+    rng = np.random.default_rng(3)
+    obs, _ = env.reset(seed=5)
+    ref, _ = plain.reset(seed=5)
+    checked = 0
+    for _ in range(300):
+        fs = env.core.fs[0]
+        th, vx, vy = fs[F_TH], fs[F_VX], fs[F_VY]
+        fu, fv = sampler.velocity(np.array([fs[F_X]]), np.array([fs[F_Y]]), np.array([fs[F_T]]))
+        gx, gy = vx + fu[0], vy + fv[0]
+        c, s = math.cos(th), math.sin(th)
+        expect = [vx * c + vy * s, vy * c - vx * s, gx * c + gy * s, gy * c - gx * s, fs[F_OM]]
+        np.testing.assert_allclose(obs[12:], expect, rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(obs[:12], ref)  # the first 12 are the plain observation
+        assert env.observation_space.contains(obs)
+        checked += 1
+        action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+        obs, _, term, trunc, _ = env.step(action)
+        ref, *_ = plain.step(action)
+        if term or trunc:
+            obs, _ = env.reset()
+            ref, _ = plain.reset()
+    assert checked == 300
 
 
 def test_single_envs_on_one_record_share_its_packed_flow():
@@ -212,7 +250,7 @@ def test_reward_terms_match_their_definitions():
     obs, r, *_, info = env.step(np.array([a, wd], np.float32))
     t = info["reward_terms"]
     fs = env.core.fs[0]
-    rays = obs[3:]
+    rays = obs[3:12]
     assert t["transition"] == pytest.approx(8.0 * (d_prev - obs[2]), rel=1e-5)
     assert t["obstacle"] == pytest.approx(-3.0 * math.exp(-25.0 * rays.min()), rel=1e-5)
     assert t["control"] == pytest.approx(0.3 / (1 + a + 0.3) - 0.2 * a - 0.5 * 0.3, rel=1e-6)

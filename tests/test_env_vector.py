@@ -20,11 +20,13 @@ def _actions(rng: np.random.Generator, base: np.ndarray, high: np.ndarray) -> np
     return ((base + 0.3 * rng.uniform(-1, 1, base.shape)) * high).astype(np.float32)
 
 
-@pytest.mark.parametrize("preset", ["paper", "default"])
-def test_batched_matches_single_envs_step_for_step(preset):
+@pytest.mark.parametrize("preset,motion", [("paper", False), ("default", False),
+                                           ("paper", True), ("default", True)])
+def test_batched_matches_single_envs_step_for_step(preset, motion):
     n, steps, seed = 32, 400, 11
     # A wide target so that random flights succeed now and then.
-    cfg = EnvConfig.preset(preset, target_radius=0.6, start_frames=(0, 20))
+    cfg = EnvConfig.preset(preset, target_radius=0.6, start_frames=(0, 20),
+                           sensors={"motion": motion})
     venv = UrbanFlowVectorEnv(n, SLOW, cfg)
     singles = [UrbanFlowEnv(SLOW, cfg) for _ in range(n)]
     obs, vinfo = venv.reset(seed=seed)
@@ -69,7 +71,7 @@ def test_batched_matches_single_envs_step_for_step(preset):
 def test_metadata_spaces_and_outcome_codes():
     venv = UrbanFlowVectorEnv(5, FLOW)
     assert venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
-    assert venv.observation_space.shape == (5, 12) and venv.action_space.shape == (5, 2)
+    assert venv.observation_space.shape == (5, 17) and venv.action_space.shape == (5, 2)
     assert venv.single_observation_space == UrbanFlowEnv(FLOW).observation_space
     assert OUTCOME_CODES == {1: "success", 2: "crash", 3: "out_of_bounds", 4: "timeout"}
     assert OUTCOMES[0] == "running" and venv.outcome_names == OUTCOME_CODES

@@ -13,7 +13,7 @@ import torch
 
 from tests.cli_helpers import run_cli
 from uavflow.envs.testing import paper_geometry_flow
-from uavflow.errors import ConfigError
+from uavflow.errors import ConfigError, UavflowError
 from uavflow.flow.dataset import save_flow
 from uavflow.runs import load_policy, load_run_config, prepare, resume_run, start_run
 from uavflow.runs.checkpoint import load_checkpoint
@@ -76,7 +76,9 @@ def test_run_directory_layout(flow_file, tmp_path):
         torch.load(run / "checkpoints" / name, weights_only=True)
     policy = load_policy(run, "best")
     policy.reset(2)
-    assert policy.act(np.zeros((2, 12), np.float32)).shape == (2, 2)
+    assert policy.act(np.zeros((2, 17), np.float32)).shape == (2, 2)
+    with pytest.raises(UavflowError, match="takes 17 observations per env, got 12"):
+        policy.act(np.zeros((2, 12), np.float32))
     # a second run in the same second gets its own directory
     other = start_run(prepare(spec("ppo", 160), flow=flow_file), tmp_path).run_dir
     assert other != run

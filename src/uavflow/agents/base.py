@@ -15,6 +15,7 @@ from torch import nn
 
 from uavflow.agents.normalizer import RunningNormalizer
 from uavflow.agents.rollout import Collector, Episode, EpisodeTracker, outcome_names, summarize
+from uavflow.errors import UavflowError
 
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -133,7 +134,11 @@ class Policy:
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         """Actions in env units, shape (num_envs, act_dim), for observations (num_envs, obs_dim)."""
-        obs_t = torch.from_numpy(self.normalizer(np.asarray(obs).reshape(self.num_envs, -1)))
+        obs = np.asarray(obs).reshape(self.num_envs, -1)
+        if obs.shape[1] != self.normalizer.mean.size:
+            raise UavflowError(f"the policy takes {self.normalizer.mean.size} observations per "
+                               f"env, got {obs.shape[1]} (an env config other than the run's?)")
+        obs_t = torch.from_numpy(self.normalizer(obs))
         start = torch.from_numpy(self.tracker.episode_start)
         self.prev_action[start] = 0.0
         self.prev_reward[start] = 0.0

@@ -8,7 +8,7 @@ Every number the environment uses lives here. Two presets:
   acceleration penalties are ``-0.2|a| - 0.5|omega_dot|`` (not swapped), and the
   speed cap ``1.4 v_max`` is applied. The authors' code has no best-direction
   term, so its weight is 0; the range finders do not see the ground.
-- ``default``: ``paper`` plus two changes, each argued in :data:`DEFAULT_CHANGES`.
+- ``default``: ``paper`` plus three changes, each argued in :data:`DEFAULT_CHANGES`.
 
 Build one with ``EnvConfig.preset("paper")``, ``EnvConfig.preset("default",
 reward={"crash": -80})`` (nested overrides), or ``EnvConfig.model_validate(d)``.
@@ -31,6 +31,13 @@ DEFAULT_CHANGES = {
     "sensors.ground": "True: the rays also see the ground. Leaving the domain through the "
     "ground ends the episode with a penalty, so the agent should be able to sense it; in the "
     "paper preset the ground is invisible until it is hit.",
+    "sensors.motion": "True: the UAV also observes its airspeed and ground velocity in the "
+    "heading frame and its angular velocity (17 observations instead of 12), as an airspeed "
+    "sensor, GPS and gyroscope would give them. The paper's agent steers a second-order system "
+    "(it commands accelerations) blind to its own velocity; its failures are overshooting the "
+    "target in tail wind. Measured (benchmarks/results/tuning.md, PPO+LSTM, 1M steps): mean "
+    "held-out SR of the last five evaluations 0.92 / 0.83 (seeds 0 / 1) against 0.46 / 0.50 "
+    "without.",
     "reward.best_direction": "0.1: the paper's text has a best-direction term "
     "zeta*f(beta_best) that the authors' code lacks; default keeps it, small enough that it "
     "cannot outweigh the transition reward (8 * ~0.1 per step).",
@@ -89,6 +96,9 @@ class SensorConfig(_Model):
 
     range: float = Field(2.0, gt=0.0)
     ground: bool = False  # rays also hit the line y = ymin of the domain
+    #: Also observe the UAV's own motion: airspeed and ground velocity in the heading frame
+    #: (forward, left) and the angular velocity omega (5 more observations).
+    motion: bool = False
 
 
 class EnvConfig(_Model):
@@ -138,7 +148,8 @@ class EnvConfig(_Model):
             raise ConfigError(f"unknown env preset {name!r}; choose one of {PRESETS}")
         base: dict[str, Any] = {}
         if name == "default":
-            base = {"sensors": {"ground": True}, "reward": {"best_direction": 0.1}}
+            base = {"sensors": {"ground": True, "motion": True},
+                    "reward": {"best_direction": 0.1}}
         merged = _merge(base, overrides)
         return cls.load(merged)
 

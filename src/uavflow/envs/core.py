@@ -97,6 +97,7 @@ class EnvCore:
         p[[K.P_TX0, K.P_TX1, K.P_TY0, K.P_TY1]] = (*cfg.target_area.x, *cfg.target_area.y)
         p[[K.P_H0, K.P_H1, K.P_V0, K.P_F0, K.P_F1]] = (*cfg.heading_range, cfg.initial_speed,
                                                        f0, f1)
+        p[K.P_MOTION] = float(cfg.sensors.motion)
         self.params = p
         self.rparams = reward_params(cfg.reward)
         self.times = np.ascontiguousarray(f.time, dtype=np.float64)
@@ -112,6 +113,14 @@ class EnvCore:
         low = np.array([-math.pi, -math.pi, 0.0] + [0.0] * N_RAYS, np.float32)
         high = np.array([math.pi, math.pi, self.d0_max] + [cfg.sensors.range] * N_RAYS,
                         np.float32)
+        if cfg.sensors.motion:
+            # |v| <= cap after every step (the start speed may exceed it), ground = v + v_flow,
+            # and omega integrates |omega_dot| <= angular_accel_max for at most max_steps.
+            air = max(self.speed_cap, cfg.initial_speed)
+            ground = air + self.v_max
+            omega = cfg.angular_accel_max * cfg.max_steps * self.dt
+            m = np.array([air, air, ground, ground, omega], np.float32) * np.float32(1.01)
+            low, high = np.concatenate([low, -m]), np.concatenate([high, m])
         self.observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
 
         n = self.n
@@ -120,7 +129,7 @@ class EnvCore:
         self.ist[:, K.I_DONE] = 1
         self.seeds = np.zeros(n, dtype=np.uint64)
         self.seeded = False
-        self.obs = np.zeros((n, K.OBS_SIZE), dtype=np.float32)
+        self.obs = np.zeros((n, self.observation_space.shape[0]), dtype=np.float32)
         self.rew = np.zeros(n)
         self.terminated = np.zeros(n, dtype=bool)
         self.truncated = np.zeros(n, dtype=bool)
@@ -144,11 +153,11 @@ class EnvCore:
         else:
             self.ist[idx, K.I_EPISODE] += 1
         K.reset_envs(mask, True, self.fs, self.ist, self.seeds, self.params, self.times,
-                     self.rects, self.circles, self.obs)
+                     self.uv, self.grid, self.rects, self.circles, self.obs)
         if overrides:
             self._override(idx, overrides)
             K.reset_envs(mask, False, self.fs, self.ist, self.seeds, self.params, self.times,
-                         self.rects, self.circles, self.obs)
+                         self.uv, self.grid, self.rects, self.circles, self.obs)
 
     def _override(self, idx: np.ndarray, overrides: Mapping[str, Any]) -> None:
         m = idx.size

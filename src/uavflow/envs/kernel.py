@@ -34,6 +34,9 @@ from uavflow.envs.reward import (
 from uavflow.envs.sensors import N_RAYS, RAY_ANGLES, cast_fan, cast_ray, inside_shape
 
 OBS_SIZE = 3 + N_RAYS
+#: Extra observations with ``sensors.motion``: airspeed and ground velocity in the heading
+#: frame (forward, left), then omega.
+N_MOTION = 5
 
 #: Outcome codes (``info["outcome"]`` of the vector env; 0 = still running).
 OUTCOMES = ("running", "success", "crash", "out_of_bounds", "timeout")
@@ -50,8 +53,8 @@ I_SIZE = 5
 # Environment parameter vector.
 (P_DT, P_SUB, P_MAX_STEPS, P_AMAX, P_WMAX, P_CAP, P_RADIUS, P_RANGE, P_GROUND, P_XMIN, P_XMAX,
  P_YMIN, P_YMAX, P_SX0, P_SX1, P_SY0, P_SY1, P_TX0, P_TX1, P_TY0, P_TY1, P_H0, P_H1, P_V0,
- P_F0, P_F1) = range(26)
-P_SIZE = 26
+ P_F0, P_F1, P_MOTION) = range(27)
+P_SIZE = 27
 N_DRAWS = 6  # start x, start y, target x, target y, heading, start frame
 
 _M64 = (1 << 64) - 1
@@ -86,8 +89,8 @@ def _norm(x: float, y: float) -> float:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _observe(fs: np.ndarray, i: int, p: np.ndarray, rects: np.ndarray, circles: np.ndarray,
-             rays: np.ndarray, obs: np.ndarray) -> None:
+def _observe(fs: np.ndarray, i: int, p: np.ndarray, uv: np.ndarray, grid: np.ndarray,
+             rects: np.ndarray, circles: np.ndarray, rays: np.ndarray, obs: np.ndarray) -> None:
     x, y, th = fs[i, F_X], fs[i, F_Y], fs[i, F_TH]
     cast_fan(x, y, th, rects, circles, p[P_GROUND] != 0.0, p[P_YMIN], p[P_RANGE], _RAY_COS,
              _RAY_SIN, rays)
@@ -97,6 +100,16 @@ def _observe(fs: np.ndarray, i: int, p: np.ndarray, rects: np.ndarray, circles: 
     obs[i, 2] = fs[i, F_D]
     for k in range(N_RAYS):
         obs[i, 3 + k] = rays[k]
+    if p[P_MOTION] != 0.0:
+        c, sn = math.cos(th), math.sin(th)
+        vx, vy = fs[i, F_VX], fs[i, F_VY]
+        fu, fv = flow_velocity(uv, grid, x, y, fs[i, F_T])
+        gx, gy = vx + fu, vy + fv
+        obs[i, 3 + N_RAYS] = vx * c + vy * sn
+        obs[i, 4 + N_RAYS] = vy * c - vx * sn
+        obs[i, 5 + N_RAYS] = gx * c + gy * sn
+        obs[i, 6 + N_RAYS] = gy * c - gx * sn
+        obs[i, 7 + N_RAYS] = fs[i, F_OM]
 
 
 @njit(cache=True, error_model="numpy")
@@ -128,24 +141,25 @@ def _reset_one(i: int, fs: np.ndarray, ist: np.ndarray, seeds: np.ndarray, p: np
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _begin(i: int, draw: bool, fs: np.ndarray, ist: np.ndarray, seeds: np.ndarray,
-           p: np.ndarray, times: np.ndarray, rects: np.ndarray, circles: np.ndarray,
-           rays: np.ndarray, obs: np.ndarray) -> None:
+           p: np.ndarray, times: np.ndarray, uv: np.ndarray, grid: np.ndarray,
+           rects: np.ndarray, circles: np.ndarray, rays: np.ndarray, obs: np.ndarray) -> None:
     if draw:
         _reset_one(i, fs, ist, seeds, p, times)
     fs[i, F_D] = _norm(fs[i, F_TX] - fs[i, F_X], fs[i, F_TY] - fs[i, F_Y])
-    _observe(fs, i, p, rects, circles, rays, obs)
+    _observe(fs, i, p, uv, grid, rects, circles, rays, obs)
 
 
 @njit(cache=True, error_model="numpy")
 def reset_envs(mask: np.ndarray, draw: bool, fs: np.ndarray, ist: np.ndarray,
-               seeds: np.ndarray, p: np.ndarray, times: np.ndarray, rects: np.ndarray,
-               circles: np.ndarray, obs: np.ndarray) -> None:
+               seeds: np.ndarray, p: np.ndarray, times: np.ndarray, uv: np.ndarray,
+               grid: np.ndarray, rects: np.ndarray, circles: np.ndarray, obs: np.ndarray
+               ) -> None:
     """Start a new episode where ``mask`` (drawn from (seed, episode) when ``draw``, else
     from the state as it stands) and write its first observation."""
     rays = np.empty(N_RAYS)
     for i in range(fs.shape[0]):
         if mask[i]:
-            _begin(i, draw, fs, ist, seeds, p, times, rects, circles, rays, obs)
+            _begin(i, draw, fs, ist, seeds, p, times, uv, grid, rects, circles, rays, obs)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -163,7 +177,7 @@ def _finish(i: int, s: tuple[float, ...], t: float, a: float, wd: float, fs: np.
     d_prev = fs[i, F_D]
     d = _norm(fs[i, F_TX] - x, fs[i, F_TY] - y)
     fs[i, F_D] = d
-    _observe(fs, i, p, rects, circles, rays, obs)
+    _observe(fs, i, p, uv, grid, rects, circles, rays, obs)
 
     if rp[R_ENERGY_AUTHORS] != 0.0:
         fu, fv = flow_velocity(uv, grid, x, y, t)
@@ -225,7 +239,7 @@ def step_envs(actions: np.ndarray, fs: np.ndarray, ist: np.ndarray, seeds: np.nd
         reset_now[i] = ist[i, I_DONE] != 0
         if reset_now[i]:
             ist[i, I_EPISODE] += 1
-            _begin(i, True, fs, ist, seeds, p, times, rects, circles, rays, obs)
+            _begin(i, True, fs, ist, seeds, p, times, uv, grid, rects, circles, rays, obs)
             rew[i] = 0.0
             for k in range(N_TERMS):
                 terms[i, k] = 0.0

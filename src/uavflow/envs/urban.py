@@ -29,8 +29,9 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
     integrated by classical RK4 (``substeps`` per agent step) with the flow
     sampled at every stage, bilinear in space and linear in time. After each RK4
     step ``|v|`` is capped at ``speed_cap_factor * v_max`` (1.4 v_max), v_max the
-    largest flow speed over all frames of the record. The flow never appears in
-    the observation: the agent feels it only through its own motion.
+    largest flow speed over all frames of the record. The flow field never
+    appears in the observation: the agent feels it only through its own motion
+    (and, with ``sensors.motion``, the difference of its ground and air speeds).
 
     ## Action Space
 
@@ -46,7 +47,8 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Observation Space
 
-    ``Box((12,), float32)``, not normalised (the agents normalise):
+    ``Box((12,), float32)`` (``(17,)`` with ``sensors.motion``), not normalised (the agents
+    normalise):
 
     | Num  | Observation                                         | Min  | Max          |
     |------|-----------------------------------------------------|------|--------------|
@@ -61,6 +63,15 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
     ``sensors.ground``; a ray that sees nothing reads the sensor range.
     ``d0_max`` is the domain diagonal plus one step's reach (the UAV can end one
     step outside the domain).
+
+    With ``sensors.motion`` (on in ``default``, off in ``paper``) the box is
+    ``(17,)``, five more entries in the heading frame (forward, left):
+
+    | Num   | Observation                                   | Bound (+-)                 |
+    |-------|-----------------------------------------------|----------------------------|
+    | 12-13 | airspeed ``v``                                | speed cap                  |
+    | 14-15 | ground velocity ``v + v_flow``                | speed cap + v_max          |
+    | 16    | angular velocity ``omega``                    | omega_dot_max * T_max      |
 
     ## Rewards
 
