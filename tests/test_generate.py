@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 
 import numpy as np
@@ -18,6 +19,7 @@ from uavflow.flow.generate import (
     CaseOptions,
     ChannelFlowConfig,
     cylinder_config,
+    inflow_profile,
     probe_frequency,
     regenerate,
     register_case,
@@ -122,6 +124,16 @@ def test_runs_are_bit_identical_and_thread_count_independent() -> None:
 
 
 # -- physics on coarse cases ------------------------------------------------------------
+
+
+def test_inflow_profile_is_libm_pow_bit_for_bit() -> None:
+    # numpy's float64 power is CPU-dispatched SIMD code; libm's pow is the same on every
+    # x86 machine we ran, and one bit of inflow changes the whole (chaotic) record.
+    cfg = ChannelFlowConfig()
+    y = np.linspace(-0.1, 3.0, 3001)
+    want = [math.pow(min(max(v, 0.0) / cfg.inflow_thickness, 1.0), cfg.inflow_exponent)
+            for v in y]
+    assert inflow_profile(cfg, y).tobytes() == np.array(want).tobytes()
 
 
 def test_coarse_urban_record_is_valid_and_zero_in_solids(coarse_urban: xr.Dataset) -> None:

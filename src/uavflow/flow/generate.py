@@ -227,7 +227,11 @@ def inflow_profile(cfg: ChannelFlowConfig, y: np.ndarray) -> np.ndarray:
     if cfg.inflow == "parabolic":  # mean velocity 1 (Schäfer & Turek: U_max = 1.5 U_mean)
         s = (y - y0) / (y1 - y0)
         return 6.0 * s * (1.0 - s)
-    return np.minimum(eta / cfg.inflow_thickness, 1.0) ** cfg.inflow_exponent
+    # libm's pow, not numpy's: numpy computes float64 powers with SIMD code chosen for the CPU
+    # (AVX-512 machines use other routines, off in the last bit), and the flow is chaotic,
+    # so one bit of the inflow would give a different record on every kind of machine.
+    s = np.minimum(eta / cfg.inflow_thickness, 1.0)
+    return np.array([math.pow(v, cfg.inflow_exponent) for v in s.ravel()]).reshape(s.shape)
 
 
 def _axis_weights(q: np.ndarray, q0: float, dq: float, n: int) -> tuple[np.ndarray, np.ndarray]:
