@@ -1,7 +1,8 @@
 """The paper's results table, reproduced: PPO+LSTM, PPO and TD3 (default presets) over seeds.
 
 Each (agent, seed) trains with its ``default`` agent preset on the built-in training flow
-(default env preset), is evaluated with ``uavflow eval`` semantics on 1000 held-out episodes
+(default env preset); ``uavflow select`` chooses its checkpoint on validation episodes; that
+checkpoint and ``best`` are tested with ``uavflow eval`` semantics on 1000 held-out episodes
 (built-in held-out flow, eval seed 0, 100 sub-envs: every policy flies the same episodes), and
 the baselines (straight, planner) fly the same episodes. The table puts our SR/CR with Wilson
 95% intervals beside the paper's; the learning curves come from ``uavflow compare``.
@@ -36,6 +37,9 @@ PAPER = {"ppo-lstm": (98.7, 0.1), "ppo": (75.6, 18.6), "td3": (77.4, 14.5)}
 #: Env steps per run: < 20 min each on this machine when shared (PPO ~7-13k steps/s, TD3 ~275).
 BUDGET = {"ppo-lstm": 8_000_000, "ppo": 8_000_000, "td3": 250_000}
 EPISODES, EVAL_SEED, EVAL_ENVS = 1000, 0, 100
+#: ``uavflow select``: the top 16 checkpoints by training-time score (and last), each
+#: re-flown on 500 validation episodes (seed 2000003), never on the test episodes above.
+SELECT_CANDIDATES, SELECT_EPISODES = 16, 500
 RESULTS = Path("benchmarks/results")
 
 
@@ -71,20 +75,36 @@ def train(algo: str, seed: int, steps: int, runs_dir: Path, sets: list[str]) -> 
     return Path(result.run_dir)
 
 
-def held_out_eval(run_dir: Path) -> dict[str, Any]:
-    """The run's 1000-episode held-out evaluation of ``best`` (computed once, then reused)."""
+def held_out_eval(run_dir: Path, checkpoint: str) -> dict[str, Any]:
+    """The run's 1000-episode held-out test of ``checkpoint`` (computed once, then reused)."""
     from uavflow.evaluate import evaluate_run, load_result, write_result
 
-    name = f"paper_table-best-n{EPISODES}-s{EVAL_SEED}"
+    name = f"paper_table-{checkpoint}-n{EPISODES}-s{EVAL_SEED}"
     path = run_dir / "eval" / f"{name}.json"
-    best = run_dir / "checkpoints" / "best.pt"
-    checkpoint = "best" if best.is_file() else "last"
     ckpt = run_dir / "checkpoints" / f"{checkpoint}.pt"
     if not path.is_file() or path.stat().st_mtime_ns < ckpt.stat().st_mtime_ns:  # resumed
         result = evaluate_run(run_dir, checkpoint, episodes=EPISODES, seed=EVAL_SEED,
                               num_envs=EVAL_ENVS)
         write_result(result, run_dir / "eval", name)
     return load_result(path)
+
+
+def selected(run_dir: Path) -> bool:
+    """``checkpoints/selected.pt`` chosen on validation episodes (``uavflow select``), made
+    again when the run has moved on since; False when the run has no step checkpoints."""
+    from uavflow.errors import UavflowError
+    from uavflow.evaluate import select_checkpoint
+
+    sel, last = run_dir / "checkpoints" / "selected.pt", run_dir / "checkpoints" / "last.pt"
+    if sel.is_file() and sel.with_suffix(".json").is_file() and (
+            not last.is_file() or sel.stat().st_mtime_ns >= last.stat().st_mtime_ns):
+        return True
+    try:
+        select_checkpoint(run_dir, SELECT_CANDIDATES, SELECT_EPISODES, num_envs=EVAL_ENVS)
+    except UavflowError as exc:
+        print(f"{run_dir}: no selection ({exc})", file=sys.stderr)
+        return False
+    return True
 
 
 def baseline_evals(out_dir: Path) -> dict[str, dict[str, Any]]:
@@ -115,15 +135,21 @@ def find_runs(paths: list[Path]) -> list[Path]:
 def run_row(run_dir: Path) -> dict[str, Any]:
     config = json.loads((run_dir / "config.json").read_text())
     timing = (run_dir / "timing.csv").read_text().splitlines()[1:]
-    doc = held_out_eval(run_dir)
-    rates = doc["summary"]["rates"]
     steps = int(timing[-1].split(",")[1]) if timing else 0
+    partial = steps < config["training"]["total_steps"]
+    has_best = (run_dir / "checkpoints" / "best.pt").is_file()
+    tests = {"best": held_out_eval(run_dir, "best" if has_best else "last")}
+    if not partial and selected(run_dir):
+        tests["selected"] = held_out_eval(run_dir, "selected")
+        tests["selected"]["chosen"] = json.loads(
+            (run_dir / "checkpoints" / "selected.json").read_text())["selected"]
+    head = tests.get("selected", tests["best"])
     return {"run": run_dir, "algo": config["algo"], "seed": config["seed"], "steps": steps,
-            "partial": steps < config["training"]["total_steps"],
-            "train_s": sum(float(r.split(",")[2]) for r in timing),
-            "checkpoint": doc["pilot"]["checkpoint"], "flow": doc["flow"]["sha256"],
-            "success": rates["success"], "crash": rates["crash"],
-            "return": doc["summary"]["return"]["mean"]}
+            "partial": partial, "train_s": sum(float(r.split(",")[2]) for r in timing),
+            "checkpoint": head["pilot"]["checkpoint"], "flow": head["flow"]["sha256"],
+            "success": head["summary"]["rates"]["success"],
+            "crash": head["summary"]["rates"]["crash"],
+            "return": head["summary"]["return"]["mean"], "tests": tests}
 
 
 def pct(r: dict[str, Any]) -> str:
@@ -146,11 +172,15 @@ def write_table(rows: list[dict[str, Any]], baselines: dict[str, dict[str, Any]]
         "# The paper's table, reproduced", "",
         f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC; commit `{git_commit()}`; machine: {machine()}"
         " (shared by several users, so times are noisy).", "",
-        f"Held-out evaluation: {EPISODES} episodes on the built-in held-out flow record, eval "
-        f"seed {EVAL_SEED}, {EVAL_ENVS} sub-envs, deterministic (mean) actions, checkpoint "
-        "`best` (chosen by the 100-episode evaluations during training, which use other start "
-        "states, eval seed 1000003). All policies and baselines fly the same episodes. "
-        "Intervals: Wilson 95%.", "",
+        f"Test: {EPISODES} episodes on the built-in held-out flow record, eval seed "
+        f"{EVAL_SEED}, {EVAL_ENVS} sub-envs, deterministic (mean) actions. All policies and "
+        "baselines fly the same test episodes. Intervals: Wilson 95%. Checkpoint: `selected` "
+        f"(`uavflow select`: the {SELECT_CANDIDATES} checkpoints with the best 100-episode "
+        f"training-time scores, eval seed 1000003, plus `last`, re-flown on {SELECT_EPISODES} "
+        "validation episodes, seed 2000003; the winner is tested). Three disjoint episode sets, "
+        "so the choice never sees the test. `best` (the top training-time score alone) is "
+        "shown beside it per run: on a plateau the maximum of ~300 noisy 100-episode scores is "
+        "mostly luck.", "",
         "## Mean over seeds", "",
         "| agent | seeds | env steps / seed | SR % (ours) | CR % (ours) | SR % (paper) "
         "| CR % (paper) | SR per seed | CR per seed |",
@@ -181,10 +211,14 @@ def write_table(rows: list[dict[str, Any]], baselines: dict[str, dict[str, Any]]
               "| mean return | run |", "|---|---:|---:|---:|---|---|---|---:|---|"]
     for r in sorted(rows, key=lambda r: (ALGOS.index(r["algo"]), r["seed"])):
         partial = " (partial: still training or stopped)" if r["partial"] else ""
-        lines.append(f"| {LABELS[r['algo']]} | {r['seed']} | {r['steps']:,}{partial} "
-                     f"| {r['train_s']:.0f} "
-                     f"| {r['checkpoint']} | {pct(r['success'])} | {pct(r['crash'])} "
-                     f"| {r['return']:.2f} | `{r['run']}` |")
+        for name, doc in r["tests"].items():
+            rates = doc["summary"]["rates"]
+            which = (f"selected = `{doc['chosen']}`" if name == "selected"
+                     else doc["pilot"]["checkpoint"])
+            lines.append(f"| {LABELS[r['algo']]} | {r['seed']} | {r['steps']:,}{partial} "
+                         f"| {r['train_s']:.0f} | {which} | {pct(rates['success'])} "
+                         f"| {pct(rates['crash'])} | {doc['summary']['return']['mean']:.2f} "
+                         f"| `{r['run']}` |")
     if len({r["flow"] for r in rows}) > 1:
         lines += ["", "**Warning:** the runs were evaluated on different flow records."]
     if figure is not None:

@@ -14,7 +14,15 @@ from uavflow.envs.config import EnvConfig
 from uavflow.envs.testing import PAPER_BUILDINGS, paper_geometry_flow
 from uavflow.envs.vector import UrbanFlowVectorEnv
 from uavflow.errors import UavflowError
-from uavflow.evaluate import OUTCOMES, outcome_rates, run_episodes, summarise, wilson_interval
+from uavflow.evaluate import (
+    OUTCOMES,
+    VALIDATION_SEED,
+    outcome_rates,
+    run_episodes,
+    select_checkpoint,
+    summarise,
+    wilson_interval,
+)
 from uavflow.evaluate.baselines import OccupancyGrid, make_baseline
 from uavflow.evaluate.evaluation import (
     evaluate_baseline,
@@ -23,6 +31,7 @@ from uavflow.evaluate.evaluation import (
     load_trajectories,
     write_result,
 )
+from uavflow.runs import load_run_config
 
 
 # -- statistics ------------------------------------------------------------------------------
@@ -185,6 +194,37 @@ def test_evaluate_run_is_deterministic_paired_and_written(run, tmp_path):
     assert list(traj["outcome"]) == list(a.table["outcome"])
 
 
+
+
+def test_select_checkpoint_validates_candidates_and_copies_the_winner(run):
+    doc = select_checkpoint(run, candidates=2, episodes=8, seed=VALIDATION_SEED, num_envs=4)
+    rows = doc["candidates"]
+    assert [r["checkpoint"] for r in rows][-1] == "last" and len(rows) == 3
+    best = max((r["success"], -r["crash"], r["return"]) for r in rows)
+    chosen = next(r for r in rows if r["checkpoint"] == doc["selected"])
+    assert (chosen["success"], -chosen["crash"], chosen["return"]) == best
+    ckpts = run / "checkpoints"
+    assert (ckpts / "selected.pt").read_bytes() == (ckpts / f"{doc['selected']}.pt").read_bytes()
+    assert json.loads((ckpts / "selected.json").read_text())["selected"] == doc["selected"]
+    # a candidate's figure is an ordinary evaluation on the validation seed
+    again = evaluate_run(run, doc["selected"], episodes=8, seed=VALIDATION_SEED, num_envs=4)
+    assert again.summary["rates"]["success"]["rate"] == chosen["success"]
+    assert evaluate_run(run, "selected", episodes=4, seed=0, num_envs=4).meta["pilot"][
+        "checkpoint"] == "selected"
+    for seed in (0, 42, -50):
+        with pytest.raises(UavflowError, match="test episodes"):
+            select_checkpoint(run, seed=seed)
+    eval_seed = load_run_config(run / "config.json").training.eval_seed
+    with pytest.raises(UavflowError, match="overlaps the training-time evaluations"):
+        select_checkpoint(run, seed=eval_seed + 3)
+
+
+def test_cli_select_table_and_errors(run, tmp_path, monkeypatch, capsys):
+    code, out, err = run_cli(monkeypatch, capsys, "select", run, "-k", "1", "-n", "4", "-q")
+    assert code == 0, err
+    assert "selected" in err and "step_" in out
+    code, out, err = run_cli(monkeypatch, capsys, "select", tmp_path)
+    assert code != 0 and "is not a run directory" in err and len(err.strip().splitlines()) == 1
 
 
 def test_cli_eval_json_and_table(run, monkeypatch, capsys):

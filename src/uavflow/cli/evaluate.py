@@ -59,8 +59,9 @@ def eval_cmd(
     run: Path | None = typer.Argument(None, help="A run directory (runs/<id>)."),
     policy: str | None = typer.Option(
         None, "--policy", help="Fly a baseline instead of the run's policy: straight, planner."),
-    checkpoint: str = typer.Option("best", "--checkpoint", "-c",
-                                   help="best, last, step_<n> or a checkpoint file."),
+    checkpoint: str = typer.Option(
+        "best", "--checkpoint", "-c",
+        help="best, last, selected (see uavflow select), step_<n> or a checkpoint file."),
     flow: Path | None = typer.Option(
         None, "--flow", help="Flow file (default: the run's held-out record; for a baseline "
                              "without a run, the built-in held-out record)."),
@@ -174,3 +175,46 @@ def compare_cmd(
     console.print(table)
     for w in written:
         console.print(f"[green]{w.path}[/]  {w.what}", highlight=False)
+
+
+@app.command("select", help=(
+    "Choose a run's checkpoint on validation episodes: re-evaluate the checkpoints with the "
+    "best training-time scores (and last) on --episodes fresh held-out episodes and copy the "
+    "winner to checkpoints/selected.pt (then: uavflow eval RUN -c selected).\n\n"
+    "The validation episodes (--seed) are disjoint from the training-time evaluations and "
+    "from the test episodes of uavflow eval (seed 0), so the test stays untouched by the "
+    "choice. Writes checkpoints/selected.json (the table) beside it."))
+def select_cmd(
+    run: Path = typer.Argument(..., help="A run directory (runs/<id>)."),
+    candidates: int = typer.Option(16, "--candidates", "-k", min=1,
+                                   help="Top checkpoints by training-time success to re-fly."),
+    episodes: int = typer.Option(500, "--episodes", "-n", min=1,
+                                 help="Validation episodes per candidate."),
+    seed: int = typer.Option(2_000_003, "--seed", help="Seed of the validation episodes."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    json_out: bool = typer.Option(False, "--json", help="Print the selection as JSON."),
+) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from uavflow.evaluate.selection import select_checkpoint
+
+    with Progress(TextColumn("validating"), BarColumn(), MofNCompleteColumn(),
+                  console=err_console, disable=quiet or json_out, transient=True) as bar:
+        task = bar.add_task("select", total=None)
+        doc = select_checkpoint(run, candidates, episodes, seed,
+                                progress=lambda i, n: bar.update(task, completed=i, total=n))
+    if json_out:
+        print_json(doc)
+        return
+    table = Table(title=f"{doc['run']}: {doc['episodes']} validation episodes per checkpoint, "
+                        f"seed {doc['seed']}", title_justify="left")
+    for col in ("checkpoint", "env steps", "SR", "CR", "return"):
+        table.add_column(col, justify="right" if col != "checkpoint" else "left")
+    for r in sorted(doc["candidates"], key=lambda r: r["env_steps"]):
+        mark = " *" if r["checkpoint"] == doc["selected"] else ""
+        table.add_row(r["checkpoint"] + mark, f"{r['env_steps']:,}",
+                      f"{100 * r['success']:.1f}%  [{100 * r['success_low']:.1f}, "
+                      f"{100 * r['success_high']:.1f}]", f"{100 * r['crash']:.1f}%",
+                      f"{r['return']:.2f}")
+    console.print(table)
+    err_console.print(f"selected {doc['selected']} -> {doc['selected_path']}", highlight=False)

@@ -8,6 +8,7 @@ Public API::
     result.summary["rates"]["success"]                  # {"k", "n", "rate", "low", "high"}
     plot_run("runs/<id>")                               # runs/<id>/plots/*.png, episode.gif
     compare_runs(["runs/a", "runs/b"], "runs/compare")  # compare.png, compare.csv
+    select_checkpoint("runs/<id>")   # checkpoints/selected.pt, chosen on validation episodes
 """
 
 from uavflow.evaluate.baselines import BASELINES, PlannerPolicy, StraightPolicy, make_baseline
@@ -21,11 +22,13 @@ from uavflow.evaluate.evaluation import (
 from uavflow.evaluate.pilots import FlightState, LearnedPilot, Pilot, PilotOutput, read_state
 from uavflow.evaluate.report import compare_runs, plot_result, plot_run
 from uavflow.evaluate.runner import EvalResult, run_episodes
+from uavflow.evaluate.selection import VALIDATION_SEED, select_checkpoint
 from uavflow.evaluate.stats import OUTCOMES, Rate, outcome_rates, summarise, wilson_interval
 
 __all__ = [
     "BASELINES",
     "OUTCOMES",
+    "VALIDATION_SEED",
     "EvalResult",
     "FlightState",
     "LearnedPilot",
@@ -45,6 +48,7 @@ __all__ = [
     "plot_run",
     "read_state",
     "run_episodes",
+    "select_checkpoint",
     "summarise",
     "wilson_interval",
     "write_result",
