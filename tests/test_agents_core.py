@@ -145,6 +145,28 @@ def test_lstm_kernel_matches_autograd_values_and_gradients():
         torch.testing.assert_close(g, g_ref, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.parametrize("skip", [False, True])
+def test_lstm_network_steps_and_sequences_agree(skip):
+    from uavflow.agents.ppo_lstm import ActorCriticLSTM
+
+    torch.manual_seed(0)
+    cfg = PPOLSTMConfig(num_envs=3, rollout_steps=7, chunk_len=7, minibatch_size=21, skip=skip)
+    net = ActorCriticLSTM(5, 2, cfg)
+    assert net.heads.mean.in_features == (48 if skip else 16)
+    B, L = 3, 7
+    obs, act, rew = torch.randn(B, L, 5), torch.rand(B, L, 2) * 2 - 1, torch.randn(B, L)
+    start = torch.rand(B, L) < 0.2
+    h0, c0 = torch.randn(B, 16), torch.randn(B, 16)
+    with torch.no_grad():
+        mean, std, value = net.sequence(obs, act, rew, start, h0, c0)
+        h, c = h0, c0
+        for t in range(L):
+            m, s, v, h, c = net.step(obs[:, t], act[:, t], rew[:, t], h, c, (~start[:, t]).float())
+            torch.testing.assert_close(m, mean[:, t], rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(s, std[:, t], rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(v, value[:, t], rtol=1e-5, atol=1e-6)
+
+
 def test_presets_paper_values_and_stated_defaults():
     p = PPOLSTMConfig.preset("paper")
     assert (p.clip, p.gamma, p.gae_lambda, p.lr, p.epochs) == (0.2, 0.99, 0.95, 1e-4, 4)
@@ -175,6 +197,7 @@ def test_configs_reject_unknown_keys_wrong_types_and_bad_shapes():
 @pytest.mark.parametrize("config", [
     PPOConfig(num_envs=4, rollout_steps=20, minibatch_size=40),
     PPOLSTMConfig(num_envs=4, rollout_steps=20, chunk_len=10, minibatch_size=40),
+    PPOLSTMConfig(num_envs=4, rollout_steps=20, chunk_len=10, minibatch_size=40, skip=True),
     TD3Config(num_envs=4, iteration_steps=80, learning_starts=40, batch_size=16),
 ], ids=lambda c: c.algo)
 def test_policy_from_state_acts_like_the_agent(config):

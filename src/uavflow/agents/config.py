@@ -74,6 +74,9 @@ class PPOLSTMConfig(_PPOBase):
 
     algo: Literal["ppo-lstm"] = "ppo-lstm"
     lstm_hidden: int = Field(16, ge=1)
+    #: Heads read the 32 trunk features beside the LSTM output (False: the LSTM output only,
+    #: as the paper).
+    skip: bool = False
     chunk_len: int = Field(80, ge=1, description="BPTT length; the chunk's initial state is stored")
 
     @model_validator(mode="after")

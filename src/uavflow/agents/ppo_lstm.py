@@ -2,7 +2,8 @@
 
 obs -> FC 64 tanh -> FC 32 tanh -> LSTM 16, whose input is the 32 features plus the previous
 action (unit scale, as executed) and the previous (scaled) reward -> linear heads for mean and
-std (softplus) of each action and the value. One network for actor and critic.
+std (softplus) of each action and the value. One network for actor and critic. With ``skip``
+the heads read the 32 features beside the 16 LSTM outputs.
 
 Training uses fixed-length chunks of ``chunk_len`` steps cut from the (T, N) rollout, each with
 the LSTM state stored when it was collected; inside a chunk the state and the previous
@@ -26,27 +27,35 @@ class ActorCriticLSTM(nn.Module):
         super().__init__()
         self.trunk = Trunk(obs_dim, config.hidden)
         self.cell = nn.LSTMCell(config.hidden[1] + act_dim + 1, config.lstm_hidden)
-        self.heads = GaussianHeads(config.lstm_hidden, act_dim, config.init_std, config.min_std)
+        head_in = config.lstm_hidden + (config.hidden[1] if config.skip else 0)
+        self.heads = GaussianHeads(head_in, act_dim, config.init_std, config.min_std)
         self.hidden_size = config.lstm_hidden
+        self.skip = config.skip
 
-    def _project(self, obs, prev_action, prev_reward) -> torch.Tensor:
-        x = torch.cat([self.trunk(obs), prev_action, prev_reward.unsqueeze(-1)], -1)
-        return nn.functional.linear(x, self.cell.weight_ih, self.cell.bias_ih + self.cell.bias_hh)
+    def _project(self, obs, prev_action, prev_reward) -> tuple[torch.Tensor, torch.Tensor]:
+        feats = self.trunk(obs)
+        x = torch.cat([feats, prev_action, prev_reward.unsqueeze(-1)], -1)
+        xproj = nn.functional.linear(x, self.cell.weight_ih,
+                                     self.cell.bias_ih + self.cell.bias_hh)
+        return feats, xproj
+
+    def _heads(self, feats: torch.Tensor, hs: torch.Tensor):
+        return self.heads(torch.cat([feats, hs], -1) if self.skip else hs)
 
     @torch.no_grad()
     def step(self, obs, prev_action, prev_reward, h, c, keep):
         """One step for a batch of envs (state zeroed where ``keep`` is 0): mean, std, value,
         h, c."""
-        xproj = self._project(obs, prev_action, prev_reward).unsqueeze(1)
-        hs, h, c = lstm_steps(xproj, h, c, keep.unsqueeze(1), self.cell.weight_hh)
-        mean, std, value = self.heads(hs[:, 0])
+        feats, xproj = self._project(obs, prev_action, prev_reward)
+        hs, h, c = lstm_steps(xproj.unsqueeze(1), h, c, keep.unsqueeze(1), self.cell.weight_hh)
+        mean, std, value = self._heads(feats, hs[:, 0])
         return mean, std, value, h, c
 
     def sequence(self, obs, prev_action, prev_reward, start, h, c):
         """Chunks (B, L, ...) from states (h, c) (B, H); ``start`` (B, L) zeroes the state."""
-        xproj = self._project(obs, prev_action, prev_reward)
+        feats, xproj = self._project(obs, prev_action, prev_reward)
         hs = masked_lstm(xproj, h, c, (~start).to(xproj.dtype), self.cell.weight_hh)
-        return self.heads(hs)
+        return self._heads(feats, hs)
 
 
 class PPOLSTMAgent(PPOAgent):
