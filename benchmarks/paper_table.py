@@ -183,11 +183,11 @@ def write_table(rows: list[dict[str, Any]], baselines: dict[str, dict[str, Any]]
         "mostly luck.", "",
         "## Mean over seeds", "",
         "| agent | seeds | env steps / seed | SR % (ours) | CR % (ours) | SR % (paper) "
-        "| CR % (paper) | SR per seed | CR per seed |",
+        "| CR % (paper) | SR per seed (0 / 1 / ...) | CR per seed |",
         "|---|---:|---:|---|---|---:|---:|---|---|",
     ]
     for algo in ALGOS:
-        mine = [r for r in rows if r["algo"] == algo]
+        mine = sorted((r for r in rows if r["algo"] == algo), key=lambda r: r["seed"])
         if not mine:
             lines.append(f"| {LABELS[algo]} | 0 | - | not run | not run | {PAPER[algo][0]} | "
                          f"{PAPER[algo][1]} | | |")
