@@ -145,13 +145,16 @@ def run_row(run_dir: Path) -> dict[str, Any]:
         tests["selected"] = held_out_eval(run_dir, "selected")
         tests["selected"]["chosen"] = json.loads(
             (run_dir / "checkpoints" / "selected.json").read_text())["selected"]
+    facts = run_dir / "facts.json"
+    commit = json.loads(facts.read_text()).get("git_commit") or "?" if facts.is_file() else "?"
     head = tests.get("selected", tests["best"])
     return {"run": run_dir, "algo": config["algo"], "seed": config["seed"], "steps": steps,
             "partial": partial, "train_s": sum(float(r.split(",")[2]) for r in timing),
             "checkpoint": head["pilot"]["checkpoint"], "flow": head["flow"]["sha256"],
             "success": head["summary"]["rates"]["success"],
             "crash": head["summary"]["rates"]["crash"],
-            "return": head["summary"]["return"]["mean"], "tests": tests}
+            "return": head["summary"]["return"]["mean"], "tests": tests,
+            "commit": commit[:7] + ("+dirty" if commit.endswith("+dirty") else "")}
 
 
 def pct(r: dict[str, Any]) -> str:
@@ -210,7 +213,7 @@ def write_table(rows: list[dict[str, Any]], baselines: dict[str, dict[str, Any]]
               "counts); its interval counts episode noise only.", "",
               "## Runs", "",
               "| agent | seed | env steps | train time (s) | checkpoint | SR % | CR % "
-              "| mean return | run |", "|---|---:|---:|---:|---|---|---|---:|---|"]
+              "| mean return | run | trained at |", "|---|---:|---:|---:|---|---|---|---:|---|---|"]
     for r in sorted(rows, key=lambda r: (ALGOS.index(r["algo"]), r["seed"])):
         partial = " (partial: still training or stopped)" if r["partial"] else ""
         for name, doc in r["tests"].items():
@@ -220,7 +223,7 @@ def write_table(rows: list[dict[str, Any]], baselines: dict[str, dict[str, Any]]
             lines.append(f"| {LABELS[r['algo']]} | {r['seed']} | {r['steps']:,}{partial} "
                          f"| {r['train_s']:.0f} | {which} | {pct(rates['success'])} "
                          f"| {pct(rates['crash'])} | {doc['summary']['return']['mean']:.2f} "
-                         f"| `{r['run']}` |")
+                         f"| `{r['run']}` | `{r['commit']}` |")
     if len({r["flow"] for r in rows}) > 1:
         lines += ["", "**Warning:** the runs were evaluated on different flow records."]
     if figure is not None:
