@@ -36,8 +36,8 @@ DEFAULT_CHANGES = {
     "sensor, GPS and gyroscope would give them. The paper's agent steers a second-order system "
     "(it commands accelerations) blind to its own velocity; its failures are overshooting the "
     "target in tail wind. Measured (benchmarks/results/tuning.md, PPO+LSTM, 1M steps): mean "
-    "held-out SR of the last five evaluations 0.92 / 0.83 (seeds 0 / 1) against 0.46 / 0.50 "
-    "without.",
+    "held-out SR of the last five evaluations 0.92 / 0.83 (seeds 0 / 1) against 0.36 / 0.39 "
+    "without, on the same flow record.",
     "reward.best_direction": "0.1: the paper's text has a best-direction term "
     "zeta*f(beta_best) that the authors' code lacks; default keeps it, small enough that it "
     "cannot outweigh the transition reward (8 * ~0.1 per step).",
