@@ -33,11 +33,6 @@ from uavflow.envs.reward import (
 )
 from uavflow.envs.sensors import N_RAYS, RAY_ANGLES, cast_fan, cast_ray, inside_shape
 
-OBS_SIZE = 3 + N_RAYS
-#: Extra observations with ``sensors.motion``: airspeed and ground velocity in the heading
-#: frame (forward, left), then omega.
-N_MOTION = 5
-
 #: Outcome codes (``info["outcome"]`` of the vector env; 0 = still running).
 OUTCOMES = ("running", "success", "crash", "out_of_bounds", "timeout")
 RUNNING, SUCCESS, CRASH, OUT_OF_BOUNDS, TIMEOUT = range(5)
