@@ -100,3 +100,23 @@ def test_metrics_reader_and_frame_lookup(runs):
 def test_pick_episodes_shows_every_outcome():
     outcomes = ["crash"] * 6 + ["success", "timeout"]
     assert pick_episodes(outcomes, 4) == [0, 1, 6, 7]
+
+
+@pytest.mark.parametrize("episodes,log", [((100, 200), False), ((100, 5000), True)])
+def test_compare_uses_a_log_axis_for_runs_of_very_different_lengths(episodes, log, tmp_path,
+                                                                     monkeypatch):
+    from uavflow.plots import training
+
+    figs = []
+    monkeypatch.setattr(training, "save_figure", lambda fig, path: figs.append(fig) or path)
+    specs = []
+    for algo, total in zip(("td3", "ppo"), episodes, strict=True):
+        n = 20
+        metrics = {"episodes": np.full(n, total / n), "return_mean": np.linspace(-20, 60, n),
+                   "rolling_success_rate": np.linspace(0, 1, n),
+                   "rolling_crash_rate": np.zeros(n)}
+        specs.append(training.CurveSpec(algo, algo, metrics))
+    training.render_compare(specs, tmp_path / "c.png")
+    ax_return, ax_rates = figs[0].axes[:2]
+    assert ax_return.get_xscale() == ax_rates.get_xscale() == ("log" if log else "linear")
+    assert ("log scale" in ax_rates.get_xlabel()) == log

@@ -162,25 +162,30 @@ def render_compare(specs: Sequence[CurveSpec], path: str | os.PathLike[str],
     fig, axes = plt.subplots(n_rows, 1, figsize=(8, 6.6 + (0.5 + 0.3 * len(rates or ()))),
                              dpi=130, layout="constrained", height_ratios=ratios)
     ax1, ax2 = axes[0], axes[1]
+    lengths = []
     for spec, (colour, ls) in zip(specs, _colours(specs), strict=True):
         x = _episodes_axis(spec.metrics)
+        lengths.append(float(x[-1]) if x.size else 0.0)
         m, s = ema(spec.metrics["return_mean"])
         ax1.fill_between(x, m - s, m + s, color=colour, alpha=0.15, lw=0)
         ax1.plot(x, m, color=colour, ls=ls, lw=2, label=spec.label)
         for key, rls in (("success", ls), ("crash", ":")):
             col = spec.metrics.get(f"rolling_{key}_rate")
-            if col is not None:
-                ax2.plot(x, 100 * col, color=colour, ls=rls, lw=1.5 if key == "success" else 1,
-                         label=f"{spec.label} {'SR' if key == 'success' else 'CR'}")
+            if col is not None:  # the legend of panel 1 names the runs; CR is always dotted
+                ax2.plot(x, 100 * col, color=colour, ls=rls, lw=1.5 if key == "success" else 1)
     ax1.set_ylabel(f"episode return (EMA, α = {EMA_ALPHA})")
-    ax1.legend(fontsize=8, loc="lower right")
+    ax1.legend(fontsize=8, loc="lower right", ncol=2 if len(specs) > 4 else 1)
     ax1.grid(alpha=0.3)
-    ax2.set_ylabel("training rate (%)")
-    ax2.set_xlabel("training episodes")
+    ax2.set_ylabel("training SR (solid/dashed)\nand CR (dotted), %")
     ax2.set_ylim(-3, 103)
-    ax2.legend(fontsize=7, loc="center right", ncol=2)
     ax2.grid(alpha=0.3)
     ax2.sharex(ax1)
+    # Runs of very different lengths (TD3 trains on ~30x fewer episodes than PPO): log axis.
+    short, longest = min(lengths), max(lengths)
+    log_x = short > 0 and longest / short > 10
+    if log_x:
+        ax1.set_xscale("log")
+    ax2.set_xlabel("training episodes" + (" (log scale)" if log_x else ""))
     ax1.tick_params(labelbottom=False)
     if rates:
         ax3 = axes[2]
