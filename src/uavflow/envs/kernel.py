@@ -84,8 +84,10 @@ def _norm(x: float, y: float) -> float:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _observe(fs: np.ndarray, i: int, p: np.ndarray, uv: np.ndarray, grid: np.ndarray,
-             rects: np.ndarray, circles: np.ndarray, rays: np.ndarray, obs: np.ndarray) -> None:
+def _observe(fs: np.ndarray, i: int, p: np.ndarray, fu: float, fv: float, rects: np.ndarray,
+             circles: np.ndarray, rays: np.ndarray, obs: np.ndarray) -> None:
+    """Observation of env i; (fu, fv) is the flow at the UAV, read only with the motion
+    sensors."""
     x, y, th = fs[i, F_X], fs[i, F_Y], fs[i, F_TH]
     cast_fan(x, y, th, rects, circles, p[P_GROUND] != 0.0, p[P_YMIN], p[P_RANGE], _RAY_COS,
              _RAY_SIN, rays)
@@ -98,7 +100,6 @@ def _observe(fs: np.ndarray, i: int, p: np.ndarray, uv: np.ndarray, grid: np.nda
     if p[P_MOTION] != 0.0:
         c, sn = math.cos(th), math.sin(th)
         vx, vy = fs[i, F_VX], fs[i, F_VY]
-        fu, fv = flow_velocity(uv, grid, x, y, fs[i, F_T])
         gx, gy = vx + fu, vy + fv
         obs[i, 3 + N_RAYS] = vx * c + vy * sn
         obs[i, 4 + N_RAYS] = vy * c - vx * sn
@@ -141,7 +142,10 @@ def _begin(i: int, draw: bool, fs: np.ndarray, ist: np.ndarray, seeds: np.ndarra
     if draw:
         _reset_one(i, fs, ist, seeds, p, times)
     fs[i, F_D] = _norm(fs[i, F_TX] - fs[i, F_X], fs[i, F_TY] - fs[i, F_Y])
-    _observe(fs, i, p, uv, grid, rects, circles, rays, obs)
+    fu, fv = 0.0, 0.0
+    if p[P_MOTION] != 0.0:
+        fu, fv = flow_velocity(uv, grid, fs[i, F_X], fs[i, F_Y], fs[i, F_T])
+    _observe(fs, i, p, fu, fv, rects, circles, rays, obs)
 
 
 @njit(cache=True, error_model="numpy")
@@ -172,10 +176,12 @@ def _finish(i: int, s: tuple[float, ...], t: float, a: float, wd: float, fs: np.
     d_prev = fs[i, F_D]
     d = _norm(fs[i, F_TX] - x, fs[i, F_TY] - y)
     fs[i, F_D] = d
-    _observe(fs, i, p, uv, grid, rects, circles, rays, obs)
+    fu, fv = 0.0, 0.0  # the flow at the UAV, sampled once for the sensors and the energy
+    if p[P_MOTION] != 0.0 or rp[R_ENERGY_AUTHORS] != 0.0:
+        fu, fv = flow_velocity(uv, grid, x, y, t)
+    _observe(fs, i, p, fu, fv, rects, circles, rays, obs)
 
     if rp[R_ENERGY_AUTHORS] != 0.0:
-        fu, fv = flow_velocity(uv, grid, x, y, t)
         v_prop = _norm(vx - fu, vy - fv)
     else:
         v_prop = _norm(vx, vy)
