@@ -64,11 +64,14 @@ def select_checkpoint(run_dir: str | os.PathLike[str], candidates: int = 16,
         raise UavflowError("candidates and episodes must be >= 1")
     run = open_run(run_dir)
     t = run.config.training
-    mine = range(seed, seed + num_envs)  # the sub-env seeds this validation uses
-    if set(mine) & set(range(0, DEFAULT_ENVS)):
+    # Sub-env seeds are [seed, seed + num_envs): two sets share episodes iff these overlap.
+    def overlaps(other: int, width: int) -> bool:
+        return max(seed, other) < min(seed + num_envs, other + width)
+
+    if overlaps(0, DEFAULT_ENVS):
         raise UavflowError(f"validation seed {seed} shares sub-env seeds with the test "
                            f"episodes of uavflow eval (seed 0); validate on others")
-    if set(mine) & set(range(t.eval_seed, t.eval_seed + t.eval_envs)):
+    if overlaps(t.eval_seed, t.eval_envs):
         raise UavflowError(f"validation seed {seed} overlaps the training-time evaluations "
                            f"(seed {t.eval_seed}, {t.eval_envs} sub-envs)")
     pool = [c[3] for c in _candidates(run.path, candidates)]
