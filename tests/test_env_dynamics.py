@@ -123,7 +123,7 @@ def test_speed_cap_holds_and_is_reached():
                               "max_steps": 200, "reward": {"free_distance": 1.0},
                               "sensors": {"range": 1.0}})
     cap = env.core.speed_cap
-    assert cap == pytest.approx(1.4 * flow.v_max)
+    assert cap == pytest.approx(1.4 * flow.v_ref)
     env.reset(seed=0, options={"heading": 0.0, "start": (-1.9, 1.5)})
     speeds = []
     for _ in range(40):

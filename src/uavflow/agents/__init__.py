@@ -6,8 +6,10 @@ Public API::
     agent.learn(total_steps, callback=None)     # callback(agent, metrics) -> False stops
     metrics = agent.train_iteration()           # one collect + update
     policy = agent.policy()                     # Policy: reset(num_envs), act(obs), observe(...)
-    evaluate(policy, env, episodes=100, seed=0) # mean return and outcome rates
     agent.state_dict() / agent.load_state_dict(state)
+
+Evaluation (distinct, paired episodes) is ``uavflow.evaluate.run_episodes`` /
+``uavflow.evaluate.runner.evaluate_policy``, the one evaluation path.
 
 The env must use NEXT_STEP autoreset (gymnasium's default); see :mod:`uavflow.agents.rollout`.
 """
@@ -17,7 +19,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from uavflow.agents.base import Agent, Policy, evaluate
+from uavflow.agents.base import Agent, Policy
 from uavflow.agents.config import (
     CONFIG_CLASSES,
     DEFAULT_DIFFERENCES,
@@ -75,7 +77,6 @@ __all__ = [
     "Policy",
     "TD3Config",
     "agent_preset",
-    "evaluate",
     "make_agent",
     "policy_from_state",
 ]

@@ -158,37 +158,6 @@ class Policy:
         self.tracker.advance(np.asarray(terminated, bool), np.asarray(truncated, bool))
 
 
-def evaluate(
-    policy: Policy, env: gym.vector.VectorEnv, episodes: int, seed: int,
-    deterministic: bool = True,
-) -> dict[str, float]:
-    """Mean return, length and outcome rates over ``episodes`` episodes.
-
-    Unbiased on a vector env: only each sub-env's first episode after a seeded reset counts
-    (rounds of ``num_envs`` episodes with seeds ``seed, seed + 1, ...``), so short episodes are
-    not over-represented.
-    """
-    collected: list[Episode] = []
-    collector = Collector(env)
-    for rnd in range(math.ceil(episodes / env.num_envs)):
-        obs = collector.reset(seed + rnd)
-        policy.reset(env.num_envs)
-        finished = np.zeros(env.num_envs, dtype=bool)
-        first: dict[int, Episode] = {}
-        while not finished.all():
-            before = len(collector.episodes)
-            res = collector.step(policy.act(obs, deterministic))
-            policy.observe(res.reward, res.terminated, res.truncated)
-            obs = res.obs
-            done = np.flatnonzero(res.valid & (res.terminated | res.truncated))
-            for i, ep in zip(done, collector.episodes[before:], strict=True):
-                if not finished[i]:
-                    first[int(i)] = ep
-                    finished[i] = True
-        collected.extend(first[i] for i in range(env.num_envs))
-    return summarize(collected[:episodes], outcome_names(env))
-
-
 class Agent:
     """Interface of the three agents (see :func:`uavflow.agents.make_agent`)."""
 

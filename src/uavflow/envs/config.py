@@ -6,8 +6,10 @@ Every number the environment uses lives here. Two presets:
   bugs not reproduced: the starting snapshot is random, success means being
   within ``target_radius`` of the target (a disc, not an annulus), the
   acceleration penalties are ``-0.2|a| - 0.5|omega_dot|`` (not swapped), and the
-  speed cap ``1.4 v_max`` is applied. The authors' code has no best-direction
-  term, so its weight is 0; the range finders do not see the ground.
+  speed cap ``1.4 v_max`` is applied, with v_max the record's robust top speed
+  ``flow_speed`` (its 99.99th percentile, frozen at training time). The authors'
+  code has no best-direction term, so its weight is 0; the range finders do not see
+  the ground.
 - ``default``: ``paper`` plus three changes, each argued in :data:`DEFAULT_CHANGES`.
 
 Build one with ``EnvConfig.preset("paper")``, ``EnvConfig.preset("default",
@@ -110,8 +112,13 @@ class EnvConfig(_Model):
     max_steps: int = Field(80, ge=1)
     accel_max: float = Field(3.0, gt=0.0)  # a in [-accel_max, accel_max]
     angular_accel_max: float = Field(math.pi / 4, gt=0.0)  # omega_dot bound
-    speed_cap_factor: float = Field(1.4, gt=0.0)  # |v| <= factor * v_max (all frames)
-    #: Absolute speed cap overriding ``speed_cap_factor * v_max`` (needed for a still flow).
+    speed_cap_factor: float = Field(1.4, gt=0.0)  # |v| <= factor * flow_speed
+    #: The flow speed the cap is a multiple of; None = the record's robust top speed
+    #: ``FlowField.v_ref`` (the 99.99th percentile of |u| over fluid nodes and frames, not the
+    #: max: that is one grid point's spike). ``uavflow train`` freezes the training record's
+    #: value here, so evaluation on another record flies the same dynamics.
+    flow_speed: float | None = Field(None, gt=0.0)
+    #: Absolute speed cap overriding ``speed_cap_factor * flow_speed`` (for a still flow).
     speed_cap: float | None = Field(None, gt=0.0)
     start_area: Area = Area(x=(-1.8, -1.0), y=(0.2, 1.0))
     target_area: Area = Area(x=(2.2, 3.8), y=(0.2, 1.0))
@@ -121,10 +128,12 @@ class EnvConfig(_Model):
     #: Half-open range [lo, hi) of frame indices the starting snapshot is drawn from
     #: (train / held-out splits); None = every frame.
     start_frames: tuple[int, int] | None = None
-    #: Flow time past the last frame: "wrap" treats the record as periodic, "clamp" freezes it.
-    #: An episode that starts at a random snapshot runs up to max_steps * dt past it, beyond
-    #: the end of the record for late starts; "wrap" keeps the flow moving there.
-    time_mode: Literal["clamp", "wrap"] = "wrap"
+    #: Flow time past the last frame: "wrap" runs on into the first frame, and needs a record
+    #: that says it is periodic in time (attribute ``periodic_time``); "clamp" holds the
+    #: last frame; None = "wrap" on a periodic record, else "clamp". Without wrapping every
+    #: episode lies wholly inside the record: the start frame is at most the last frame
+    #: minus an episode's span.
+    time_mode: Literal["clamp", "wrap"] | None = None
     sensors: SensorConfig = SensorConfig()
     reward: RewardConfig = RewardConfig()
 
@@ -168,6 +177,15 @@ class EnvConfig(_Model):
             first = exc.errors()[0]
             where = ".".join(str(p) for p in first["loc"]) or "config"
             raise ConfigError(f"invalid env config at {where}: {first['msg']}") from None
+
+
+def resolve_time_mode(mode: str | None, periodic_time: bool) -> str:
+    """The time mode an env flies (see ``EnvConfig.time_mode``) on a record that is or is
+    not periodic in time."""
+    if mode == "wrap" and not periodic_time:
+        raise ConfigError("time_mode 'wrap' needs a record that is periodic in time "
+                          "(attribute periodic_time = 1); this one is not, so use 'clamp'")
+    return mode or ("wrap" if periodic_time else "clamp")
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:

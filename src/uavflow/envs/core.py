@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium import spaces
 
 from uavflow.envs import kernel as K
-from uavflow.envs.config import Area, EnvConfig
+from uavflow.envs.config import Area, EnvConfig, resolve_time_mode
 from uavflow.envs.dynamics import flow_arrays
 from uavflow.envs.reward import N_TERMS, TERMS, reward_params
 from uavflow.envs.sensors import N_RAYS
@@ -75,16 +75,13 @@ class EnvCore:
         self.dt = cfg.dt if cfg.dt is not None else f.dt
         if not self.dt > 0:
             raise ConfigError("the flow has a single frame, so set the env's dt explicitly")
-        self.v_max = f.v_max
+        self.flow_speed = cfg.flow_speed if cfg.flow_speed is not None else f.v_ref
         self.speed_cap = cfg.speed_cap if cfg.speed_cap is not None else (
-            cfg.speed_cap_factor * self.v_max)
+            cfg.speed_cap_factor * self.flow_speed)
         if not self.speed_cap > 0:
-            raise ConfigError("the flow is still (v_max = 0), so set the env's speed_cap")
-        f0, f1 = cfg.start_frames if cfg.start_frames is not None else (0, f.nt)
-        if f1 > f.nt:
-            raise ConfigError(f"start_frames {cfg.start_frames} exceeds the record's "
-                              f"{f.nt} frames")
-        self.start_frames = (f0, f1)
+            raise ConfigError("the flow is still (v_ref = 0), so set the env's speed_cap")
+        self.time_mode = resolve_time_mode(cfg.time_mode, f.periodic_time)
+        self.start_frames = f0, f1 = self._start_frames(cfg, f)
 
         p = np.zeros(K.P_SIZE)
         p[[K.P_DT, K.P_SUB, K.P_MAX_STEPS, K.P_AMAX, K.P_WMAX, K.P_CAP]] = (
@@ -101,25 +98,24 @@ class EnvCore:
         self.params = p
         self.rparams = reward_params(cfg.reward)
         self.times = np.ascontiguousarray(f.time, dtype=np.float64)
-        self.uv, self.grid = flow_arrays(f, cfg.time_mode)
+        self.uv, self.grid = flow_arrays(f, self.time_mode)
 
         self.action_space = spaces.Box(
             low=np.array([-cfg.accel_max, -cfg.angular_accel_max], np.float32),
             high=np.array([cfg.accel_max, cfg.angular_accel_max], np.float32), dtype=np.float32)
-        # The UAV is inside the domain before a step and moves at most one step's ground
-        # distance (|v| <= cap + accel_max*dt during a step, flow speed <= v_max).
-        reach = (self.speed_cap + cfg.accel_max * self.dt + self.v_max) * self.dt
-        self.d0_max = float(np.float32(1.01 * (math.hypot(xmax - xmin, ymax - ymin) + reach)))
+        # Bounds that depend only on the config and the geometry, so that the training and
+        # the held-out env have the same spaces (SB3 refuses to load a model on an env whose
+        # spaces differ); what the flow can add (the last step's reach out of the domain, the
+        # ground speed) is unbounded, as CartPole's velocities are.
+        big = float(np.finfo(np.float32).max)
         low = np.array([-math.pi, -math.pi, 0.0] + [0.0] * N_RAYS, np.float32)
-        high = np.array([math.pi, math.pi, self.d0_max] + [cfg.sensors.range] * N_RAYS,
-                        np.float32)
+        high = np.array([math.pi, math.pi, big] + [cfg.sensors.range] * N_RAYS, np.float32)
         if cfg.sensors.motion:
             # |v| <= cap after every step (the start speed may exceed it), ground = v + v_flow,
             # and omega integrates |omega_dot| <= angular_accel_max for at most max_steps.
-            air = max(self.speed_cap, cfg.initial_speed)
-            ground = air + self.v_max
-            omega = cfg.angular_accel_max * cfg.max_steps * self.dt
-            m = np.array([air, air, ground, ground, omega], np.float32) * np.float32(1.01)
+            air = max(self.speed_cap, cfg.initial_speed) * 1.01
+            omega = cfg.angular_accel_max * cfg.max_steps * self.dt * 1.01
+            m = np.array([air, air, big, big, omega], np.float32)
             low, high = np.concatenate([low, -m]), np.concatenate([high, m])
         self.observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
 
@@ -136,6 +132,21 @@ class EnvCore:
         self.ended = np.zeros(n, dtype=bool)
         self.reset_now = np.zeros(n, dtype=bool)
         self.terms = np.zeros((n, N_TERMS))
+
+    def _start_frames(self, cfg: EnvConfig, f: FlowField) -> tuple[int, int]:
+        """The half-open range of start frames: every episode lies wholly inside the record
+        unless it wraps around a record periodic in time."""
+        span = 0 if f.nt == 1 else math.ceil(cfg.max_steps * self.dt / f.dt - 1e-9)
+        last = f.nt if self.time_mode == "wrap" or f.nt == 1 else f.nt - span
+        if last < 1:
+            raise ConfigError(f"an episode spans {span} frames ({cfg.max_steps} steps of "
+                              f"{self.dt:g}), more than the record's {f.nt}")
+        f0, f1 = cfg.start_frames if cfg.start_frames is not None else (0, last)
+        if f1 > last:
+            raise ConfigError(f"start_frames {cfg.start_frames}: an episode from frame "
+                              f"{f1 - 1} would run past the record's last frame {f.nt - 1} "
+                              f"(it spans {span} frames); the largest end is {last}")
+        return f0, f1
 
     # -- episodes ---------------------------------------------------------------
     def reset(self, mask: np.ndarray, seeds: Sequence[int] | None,

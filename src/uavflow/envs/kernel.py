@@ -31,7 +31,14 @@ from uavflow.envs.reward import (
     R_TIMEOUT,
     step_terms,
 )
-from uavflow.envs.sensors import N_RAYS, RAY_ANGLES, cast_fan, cast_ray, inside_shape
+from uavflow.envs.sensors import (
+    N_RAYS,
+    RAY_ANGLES,
+    cast_fan,
+    cast_ray,
+    inside_shape,
+    ray_circle,
+)
 
 #: Outcome codes (``info["outcome"]`` of the vector env; 0 = still running).
 OUTCOMES = ("running", "success", "crash", "out_of_bounds", "timeout")
@@ -162,6 +169,54 @@ def reset_envs(mask: np.ndarray, draw: bool, fs: np.ndarray, ist: np.ndarray,
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _exit_distance(x0: float, y0: float, ux: float, uy: float, xmin: float, xmax: float,
+                   ymin: float, ymax: float) -> float:
+    """Distance along the unit direction (ux, uy) from (x0, y0), inside the domain, to its
+    boundary."""
+    s = np.inf
+    if ux > 0.0:
+        s = min(s, (xmax - x0) / ux)
+    elif ux < 0.0:
+        s = min(s, (xmin - x0) / ux)
+    if uy > 0.0:
+        s = min(s, (ymax - y0) / uy)
+    elif uy < 0.0:
+        s = min(s, (ymin - y0) / uy)
+    return max(s, 0.0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _segment_outcome(x0: float, y0: float, x: float, y: float, seg: float, d: float,
+                     tx: float, ty: float, radius: float, rects: np.ndarray,
+                     circles: np.ndarray, xmin: float, xmax: float, ymin: float,
+                     ymax: float) -> int:
+    """What the step's segment (x0, y0) -> (x, y) meets first: a building (CRASH), the
+    domain boundary (OUT_OF_BOUNDS, only if the step ends outside), the target disc
+    (SUCCESS, also when the segment passes through it), or nothing (RUNNING).
+
+    The step covers up to 0.7 h, more than the target's diameter, so success is judged on
+    the segment's closest approach, as crashes are; ties go to crash, then out of bounds."""
+    outside = x < xmin or x > xmax or y < ymin or y > ymax
+    if seg == 0.0:
+        if inside_shape(x, y, rects, circles):
+            return CRASH
+        if outside:
+            return OUT_OF_BOUNDS
+        return SUCCESS if d <= radius else RUNNING
+    ux, uy = (x - x0) / seg, (y - y0) / seg
+    s_hit = cast_ray(x0, y0, ux, uy, rects, circles, False, 0.0, np.inf)
+    s_out = _exit_distance(x0, y0, ux, uy, xmin, xmax, ymin, ymax) if outside else np.inf
+    s_tgt = 0.0 if d <= radius else ray_circle(x0, y0, ux, uy, tx, ty, radius)
+    if s_hit <= seg and s_hit <= s_out and s_hit <= s_tgt:
+        return CRASH
+    if outside and s_out <= s_tgt:
+        return OUT_OF_BOUNDS
+    if s_tgt <= seg:
+        return SUCCESS
+    return RUNNING
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _finish(i: int, s: tuple[float, ...], t: float, a: float, wd: float, fs: np.ndarray,
             ist: np.ndarray, p: np.ndarray, rp: np.ndarray, uv: np.ndarray, grid: np.ndarray,
             rects: np.ndarray, circles: np.ndarray, rays: np.ndarray, obs: np.ndarray,
@@ -190,18 +245,14 @@ def _finish(i: int, s: tuple[float, ...], t: float, a: float, wd: float, fs: np.
     seg = _norm(x - x0, y - y0)
     steps = ist[i, I_STEPS] + 1
     ist[i, I_STEPS] = steps
-    if seg > 0.0:
-        hit = cast_ray(x0, y0, (x - x0) / seg, (y - y0) / seg, rects, circles, False, 0.0,
-                       np.inf) <= seg
-    else:
-        hit = inside_shape(x, y, rects, circles)
-    outcome = RUNNING
-    if hit:
-        outcome, bonus = CRASH, rp[R_CRASH]
-    elif x < xmin or x > xmax or y < ymin or y > ymax:
-        outcome, bonus = OUT_OF_BOUNDS, rp[R_OOB]
-    elif d <= p[P_RADIUS]:
-        outcome, bonus = SUCCESS, rp[R_SUCCESS]
+    outcome = _segment_outcome(x0, y0, x, y, seg, d, fs[i, F_TX], fs[i, F_TY], p[P_RADIUS],
+                               rects, circles, xmin, xmax, ymin, ymax)
+    if outcome == CRASH:
+        bonus = rp[R_CRASH]
+    elif outcome == OUT_OF_BOUNDS:
+        bonus = rp[R_OOB]
+    elif outcome == SUCCESS:
+        bonus = rp[R_SUCCESS]
     elif steps >= p[P_MAX_STEPS]:
         outcome, bonus = TIMEOUT, rp[R_TIMEOUT]
     else:

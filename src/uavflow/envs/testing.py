@@ -30,10 +30,12 @@ def paper_geometry_flow(
     amplitude: float = 0.4,
     buildings: bool = True,
 ) -> FlowField:
-    """A synthetic record on the paper's domain.
+    """A synthetic record on the paper's domain, periodic in time (frame ``frames`` would be
+    frame 0), so episodes of any length wrap around it.
 
-    - ``"waves"``: ``u = u0 + A sin(2x - 3t) cos(y)``, ``v = v0 + A cos(x + 2t) sin(2y)``,
-      smooth in space and time (0 inside the buildings);
+    - ``"waves"``: ``u = u0 + A sin(2x - w1 t) cos(y)``, ``v = v0 + A cos(x + w2 t) sin(2y)``,
+      smooth in space and time (0 inside the buildings), w1 and w2 the multiples of
+      2 pi / (frames dt) nearest 3 and 2, so that the record is one period;
     - ``"uniform"``: ``(u0, v0)`` everywhere (0 inside the buildings);
     - ``"still"``: no flow.
     """
@@ -43,8 +45,9 @@ def paper_geometry_flow(
     t = dt * np.arange(frames)
     T, Y, X = np.meshgrid(t, y, x, indexing="ij")
     if kind == "waves":
-        u = u0 + amplitude * np.sin(2 * X - 3 * T) * np.cos(Y)
-        v = v0 + amplitude * np.cos(X + 2 * T) * np.sin(2 * Y)
+        w = 2 * np.pi / (frames * dt)  # the record is one period: it is periodic in time
+        u = u0 + amplitude * np.sin(2 * X - max(1, round(3 / w)) * w * T) * np.cos(Y)
+        v = v0 + amplitude * np.cos(X + max(1, round(2 / w)) * w * T) * np.sin(2 * Y)
     elif kind == "uniform":
         u, v = np.full(T.shape, u0), np.full(T.shape, v0)
     elif kind == "still":
@@ -54,5 +57,6 @@ def paper_geometry_flow(
     obst = PAPER_BUILDINGS if buildings else np.zeros((0, 4))
     solid = shapes_mask(x, y, obst).astype(np.uint8)
     ds = make_flow_dataset(x, y, t, u, v, solid, obst, title=f"synthetic {kind} flow",
-                           source="uavflow.envs.testing", provenance_json="{}")
+                           source="uavflow.envs.testing", provenance_json="{}",
+                           periodic_time=True)
     return FlowField.from_dataset(ds)

@@ -259,5 +259,5 @@ def make_baseline(name: str, env: Any, speed: float | None = None, margin: float
         return StraightPolicy(controller, speed)
     if name == "planner":
         return PlannerPolicy(OccupancyGrid(env.flow, resolution, margin), controller, speed,
-                             sampler=FlowSampler(env.flow, cfg.time_mode))
+                             sampler=FlowSampler(env.flow, core.time_mode))
     raise UavflowError(f"unknown baseline {name!r}; choose one of {', '.join(BASELINES)}")

@@ -191,7 +191,9 @@ def evaluate_baseline(name: str, flow: str | os.PathLike[str] | FlowField | None
                       run_dir: str | os.PathLike[str] | None = None) -> EvalResult:
     """Fly a baseline (``straight``, ``planner``). With ``run_dir``, on that run's evaluation
     env and flow (paired with the run's own evaluations); else on ``flow`` (default: the
-    built-in held-out record) with ``env_config`` (default: the ``default`` preset)."""
+    built-in held-out record) with ``env_config`` (default: the ``default`` preset; on the
+    built-in held-out record its ``flow_speed`` is the built-in training record's, as in a
+    run trained there)."""
     if name not in BASELINES:
         raise UavflowError(f"unknown policy {name!r}; baselines: {', '.join(BASELINES)}")
     run = None
@@ -206,6 +208,12 @@ def evaluate_baseline(name: str, flow: str | os.PathLike[str] | FlowField | None
             from uavflow.flow.builtin import default_flow_path
 
             field = open_flow(default_flow_path("heldout"))
+            env_config = env_config or EnvConfig.preset("default")
+            if env_config.flow_speed is None:
+                # As a run trained on the built-in record flies here: its cap is frozen from
+                # the training record.
+                train = open_flow(default_flow_path("train"))
+                env_config = env_config.model_copy(update={"flow_speed": train.v_ref})
         else:
             field = open_flow(_existing(flow))
         env_config = env_config or EnvConfig.preset("default")

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from uavflow.envs.config import resolve_time_mode
 from uavflow.errors import UavflowError
 from uavflow.evaluate.evaluation import (
     RunInfo,
@@ -130,10 +131,17 @@ def plot_result(json_path: str | os.PathLike[str], out_dir: str | os.PathLike[st
         ok = np.flatnonzero(outcomes == "success")
         e = int(ok[0]) if ok.size else 0
         written.append(Written(render_episode_animation(
-            flow, traj, e, out / "episode.gif", time_mode=doc["env"]["time_mode"],
+            flow, traj, e, out / "episode.gif", time_mode=_time_mode(doc, flow),
             target_radius=radius, title=f"{who}, episode {e} ({outcomes[e]})"),
             f"animation of episode {e}"))
     return written
+
+
+def _time_mode(doc: dict[str, Any], flow: Any) -> str:
+    """The time mode the evaluation flew (older results store "wrap" whatever the record)."""
+    mode = doc["env"].get("time_mode")
+    return "wrap" if mode == "wrap" and flow.periodic_time else resolve_time_mode(
+        None if mode == "wrap" else mode, flow.periodic_time)
 
 
 def plot_run(run_dir: str | os.PathLike[str], result: str | os.PathLike[str] | None = None,

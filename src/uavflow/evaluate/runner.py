@@ -18,9 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from uavflow.agents.rollout import EpisodeTracker
+from uavflow.agents.rollout import EpisodeTracker, outcome_names
+from uavflow.envs.core import EnvCore
 from uavflow.envs.kernel import OUTCOMES
-from uavflow.evaluate.pilots import Pilot, read_state
+from uavflow.evaluate.pilots import LearnedPilot, Pilot, read_state
 from uavflow.evaluate.stats import summarise
 
 
@@ -43,12 +44,18 @@ def quotas(episodes: int, num_envs: int) -> np.ndarray:
 
 
 def run_episodes(env: Any, pilot: Pilot, episodes: int, seed: int) -> EvalResult:
-    """Fly ``episodes`` episodes on the vector ``env`` with ``pilot``; record everything."""
+    """Fly ``episodes`` episodes on the vector ``env`` with ``pilot``; record everything.
+
+    On an urban vector env (one with an :class:`~uavflow.envs.core.EnvCore`) the pilot sees
+    the true state and the trajectories are recorded; on any other NEXT_STEP vector env (the
+    Zermelo env, test envs) the pilot gets ``state=None`` and only the per-episode table
+    (outcome, return, steps and the env's episode infos) is filled."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
+    urban = isinstance(getattr(env, "core", None), EnvCore)
     n = env.num_envs
     quota = quotas(episodes, n)
-    max_steps = int(env.config.max_steps)
+    max_steps = int(env.config.max_steps) if urban else 0  # no trajectories off the urban env
     E = episodes
     pos = np.full((E, max_steps + 1, 2), np.nan)
     heading = np.full((E, max_steps + 1), np.nan)
@@ -57,6 +64,7 @@ def run_episodes(env: Any, pilot: Pilot, episodes: int, seed: int) -> EvalResult
     reward = np.full((E, max_steps), np.nan, dtype=np.float32)
     dist: tuple[np.ndarray, np.ndarray] | None = None  # the policy's action mean and std
     length = np.zeros(E, dtype=np.int64)
+    ret_sum = np.zeros(E)  # the return of an env that reports none in its infos
     col: dict[str, np.ndarray] = {
         "episode": np.arange(E), "sub_env": np.arange(E) % n, "env_episode": np.arange(E) // n,
         "start_x": np.zeros(E), "start_y": np.zeros(E), "target_x": np.zeros(E),
@@ -69,30 +77,33 @@ def run_episodes(env: Any, pilot: Pilot, episodes: int, seed: int) -> EvalResult
     k = np.zeros(n, dtype=np.int64)  # episodes finished per sub-env
     t = np.zeros(n, dtype=np.int64)  # step within the current episode
     obs, info = env.reset(seed=seed)
-    start_frame = np.asarray(info["start_frame"]).copy()
+    start_frame = np.asarray(info.get("start_frame", np.zeros(n, np.int64))).copy()
     tracker = EpisodeTracker(n)
     pilot.reset(n)
     sub = np.arange(n)
     while (k < quota).any():
-        state = read_state(env)
+        state = read_state(env) if urban else None
         starting = tracker.episode_start
         rec = ~tracker.in_reset & (k < quota)  # this step belongs to a recorded episode
         ep = k * n + sub
         new = rec & starting
         if new.any():
+            col["start_frame"][ep[new]] = start_frame[new]
+        if new.any() and state is not None:
             e = ep[new]
             col["start_x"][e], col["start_y"][e] = state.position[new].T
             col["target_x"][e], col["target_y"][e] = state.target[new].T
             col["start_heading"][e] = state.heading[new]
-            col["start_frame"][e] = start_frame[new]
         e, ti = ep[rec], t[rec]
-        pos[e, ti] = state.position[rec]
-        heading[e, ti] = state.heading[rec]
-        ftime[e, ti] = state.time[rec]
+        if state is not None:
+            pos[e, ti] = state.position[rec]
+            heading[e, ti] = state.heading[rec]
+            ftime[e, ti] = state.time[rec]
 
         out = pilot.act(obs, state, starting)
-        action[e, ti] = out.action[rec]
-        if out.mean is not None and out.std is not None:
+        if urban:
+            action[e, ti] = out.action[rec]
+        if urban and out.mean is not None and out.std is not None:
             if dist is None:
                 dist = (np.full((E, max_steps, 2), np.nan, dtype=np.float32),
                         np.full((E, max_steps, 2), np.nan, dtype=np.float32))
@@ -101,19 +112,24 @@ def run_episodes(env: Any, pilot: Pilot, episodes: int, seed: int) -> EvalResult
         obs, r, term, trunc, info = env.step(out.action)
         pilot.observe(r, term, trunc)
         tracker.advance(term, trunc)
-        reward[e, ti] = np.asarray(r)[rec]
-        for name, vals in info["reward_terms"].items():
+        ret_sum[e] += np.asarray(r, np.float64)[rec]
+        if urban:
+            reward[e, ti] = np.asarray(r)[rec]
+        for name, vals in info.get("reward_terms", {}).items():
             if not name.startswith("_"):
                 terms.setdefault(name, np.zeros(E))[e] += np.asarray(vals)[rec]
         t[rec] += 1
         done = rec & (np.asarray(term) | np.asarray(trunc))
         if done.any():
-            final = read_state(env)
             de = ep[done]
-            pos[de, t[done]] = final.position[done]
-            heading[de, t[done]] = final.heading[done]
-            ftime[de, t[done]] = final.time[done]
+            if urban:
+                final = read_state(env)
+                pos[de, t[done]] = final.position[done]
+                heading[de, t[done]] = final.heading[done]
+                ftime[de, t[done]] = final.time[done]
             length[de] = t[done]
+            if "outcome" not in info:  # an env without outcome codes: success if terminated
+                info = {**info, "outcome": np.where(np.asarray(term), 1, 4)}
             _record_end(end, info, done, de, E)
         if "start_frame" in info:  # autoreset steps report the new episodes' draws
             m = np.asarray(info["_start_frame"], dtype=bool)
@@ -124,7 +140,8 @@ def run_episodes(env: Any, pilot: Pilot, episodes: int, seed: int) -> EvalResult
     table = dict(col)
     table["outcome"] = np.array([OUTCOMES[c] for c in end.pop("outcome")])
     table["steps"] = length
-    table["return"] = end.pop("episode_return")
+    # An env that reports no episode returns: the sum of the recorded rewards.
+    table["return"] = end.pop("episode_return", ret_sum)
     end.pop("episode_length", None)
     table.update(end)
     table.update({f"reward_{name}": v for name, v in terms.items()})
@@ -134,6 +151,19 @@ def run_episodes(env: Any, pilot: Pilot, episodes: int, seed: int) -> EvalResult
         traj["mean"], traj["std"] = dist
     return EvalResult(table, traj, {"episodes": E, "seed": seed, "num_envs": n,
                                     "pilot": pilot.name})
+
+
+def evaluate_policy(policy: Any, env: Any, episodes: int, seed: int,
+                    deterministic: bool = True) -> dict[str, float]:
+    """Mean return, length and outcome rates of a trained ``Policy`` over ``episodes``
+    distinct episodes of :func:`run_episodes` (the training-time evaluation)."""
+    table = run_episodes(env, LearnedPilot(policy, deterministic), episodes, seed).table
+    out: dict[str, float] = {"episodes": float(episodes),
+                             "return_mean": float(np.mean(table["return"])),
+                             "length_mean": float(np.mean(table["steps"]))}
+    for code, name in outcome_names(env).items():
+        out[f"{name}_rate"] = float(np.mean(table["outcome"] == OUTCOMES[code]))
+    return out
 
 
 def _record_end(end: dict[str, np.ndarray], info: Mapping[str, Any], done: np.ndarray,

@@ -11,8 +11,9 @@ A flow record is an :class:`xarray.Dataset` with
   float64 ``(circle, circle_param)`` = xc, yc, r for round obstacles;
 - attributes ``Conventions``, ``title``, ``source``, ``history``,
   ``length_scale``, ``velocity_scale``, ``reynolds_number`` (where known),
-  ``periodic_x``/``periodic_y`` (0/1) and ``provenance`` (a JSON string: inputs
-  with sha256, tool version, command).
+  ``periodic_x``/``periodic_y`` (0/1), optionally ``periodic_time`` (0/1: the
+  record repeats in time, the frame after the last is the first) and
+  ``provenance`` (a JSON string: inputs with sha256, tool version, command).
 
 :func:`make_flow_dataset` builds one, :func:`validate_flow` names what is wrong
 with one, :func:`save_flow` writes one atomically, :func:`open_flow` reads and
@@ -28,6 +29,7 @@ import os
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -87,6 +89,7 @@ def make_flow_dataset(
     reynolds_number: float | None = None,
     periodic_x: bool = False,
     periodic_y: bool = False,
+    periodic_time: bool = False,
     provenance_json: str | None = None,
     extra_vars: Mapping[str, np.ndarray] | None = None,
     attrs: Mapping[str, Any] | None = None,
@@ -146,6 +149,7 @@ def make_flow_dataset(
         "velocity_scale": float(velocity_scale),
         "periodic_x": int(periodic_x),
         "periodic_y": int(periodic_y),
+        "periodic_time": int(periodic_time),
         "provenance": provenance_json if provenance_json is not None else provenance(),
     }
     if reynolds_number is not None:
@@ -304,6 +308,10 @@ def _load_dataset(path: Path) -> xr.Dataset:
         raise FlowValidationError(f"cannot read flow file {path}: {exc}") from None
 
 
+#: The speed quantile behind :attr:`FlowField.v_ref` (and so the UAV's default speed cap).
+V_REF_QUANTILE = 0.9999
+
+
 @dataclass(frozen=True)
 class FlowField:
     """A validated flow record held as numpy arrays (what the sampler and envs read).
@@ -361,7 +369,7 @@ class FlowField:
     def to_dataset(self) -> xr.Dataset:
         keep = {k: v for k, v in self.attrs.items() if k not in {
             "Conventions", "title", "source", "length_scale", "velocity_scale",
-            "reynolds_number", "periodic_x", "periodic_y", "provenance"}}
+            "reynolds_number", "periodic_x", "periodic_y", "periodic_time", "provenance"}}
         ds = make_flow_dataset(
             self.x, self.y, self.time, self.u, self.v, self.solid, self.obstacles, self.circles,
             title=str(self.attrs.get("title", "uavflow flow")),
@@ -370,7 +378,7 @@ class FlowField:
             velocity_scale=float(self.attrs.get("velocity_scale", 1.0)),
             reynolds_number=self.attrs.get("reynolds_number"),
             periodic_x=self.periodic_x, periodic_y=self.periodic_y,
-            provenance_json=self.attrs.get("provenance"),
+            periodic_time=self.periodic_time, provenance_json=self.attrs.get("provenance"),
             attrs=keep,
         )
         return ds
@@ -398,18 +406,37 @@ class FlowField:
         """Domain (xmin, xmax, ymin, ymax)."""
         return float(self.x[0]), float(self.x[-1]), float(self.y[0]), float(self.y[-1])
 
-    @property
+    @cached_property
     def v_max(self) -> float:
         """Largest flow speed over all frames."""
         u, v = self.u.astype(np.float64), self.v.astype(np.float64)
         return float(np.sqrt(np.max(u**2 + v**2)))
 
+    @cached_property
+    def v_ref(self) -> float:
+        """Robust top flow speed: the :data:`V_REF_QUANTILE` quantile of the speed over every
+        fluid node of every frame (the max, :attr:`v_max`, is one grid point's spike)."""
+        fluid = self.solid == 0
+        if not fluid.any():
+            return 0.0
+        u, v = self.u[:, fluid].astype(np.float64), self.v[:, fluid].astype(np.float64)
+        return float(np.sqrt(np.quantile(u * u + v * v, V_REF_QUANTILE)))
+
+    @property
+    def periodic_time(self) -> bool:
+        """Whether the record says it is periodic in time (attribute ``periodic_time`` = 1):
+        then the frame after the last is the first, and episodes may wrap around it."""
+        return bool(int(self.attrs.get("periodic_time", 0)))
+
     def frames(self, start: int = 0, stop: int | None = None) -> FlowField:
         """The sub-record of frames ``start:stop`` (for train/held-out splits)."""
         sl = slice(start, stop)
+        attrs = dict(self.attrs)
+        if len(range(self.nt)[sl]) != self.nt:  # a part of a periodic record does not repeat
+            attrs["periodic_time"] = 0
         return FlowField(
             self.x, self.y, self.time[sl], self.u[sl], self.v[sl], self.solid, self.obstacles,
-            self.circles, self.periodic_x, self.periodic_y, dict(self.attrs), self.path,
+            self.circles, self.periodic_x, self.periodic_y, attrs, self.path,
         )
 
     def sampler(self, time_mode: str = "clamp") -> FlowSampler:
@@ -434,6 +461,8 @@ class FlowField:
             "time": {"frames": self.nt, "start": float(self.time[0]), "end": float(self.time[-1]),
                      "dt": self.dt},
             "v_max": self.v_max,
+            "v_ref": self.v_ref,
+            "periodic_time": self.periodic_time,
             "reynolds_number": self.attrs.get("reynolds_number"),
             "length_scale": self.attrs.get("length_scale"),
             "velocity_scale": self.attrs.get("velocity_scale"),

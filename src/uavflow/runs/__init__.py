@@ -30,6 +30,7 @@ from uavflow.runs.trainer import (
     check,
     default_flow_refs,
     flow_ref,
+    freeze_flow_constants,
     load_policy,
     resume_run,
     start_run,
@@ -56,7 +57,7 @@ def prepare(spec: dict[str, Any], flow: str | Path | None = None,
         eval_ref, eval_field = flow_ref(eval_flow)
     config = resolve({k: v for k, v in spec.items() if k not in ("flow", "eval_flow")},
                      ref, eval_ref)
-    return check(config, field, eval_field)
+    return check(freeze_flow_constants(config, field), field, eval_field)
 
 
 __all__ = [

@@ -43,7 +43,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from uavflow.agents import Agent, Policy, evaluate, make_agent
+from uavflow.agents import Agent, Policy, make_agent
 from uavflow.agents.rollout import OUTCOME_NAMES, summarize
 from uavflow.envs.config import EnvConfig
 from uavflow.envs.zermelo import ZermeloConfig, ZermeloVectorEnv
@@ -98,6 +98,20 @@ def make_env(flow: FlowField | str, env_config: EnvConfig | ZermeloConfig, num_e
     from uavflow.envs import UrbanFlowVectorEnv
 
     return UrbanFlowVectorEnv(num_envs, flow, env_config)
+
+
+def freeze_flow_constants(config: RunConfig, flow: FlowField) -> RunConfig:
+    """``config`` with what the env derives from the flow fixed from the training record:
+    the urban env's ``flow_speed`` (its speed cap is a multiple of it), for training and
+    evaluation alike, so that a held-out record never changes the UAV's dynamics."""
+    if not isinstance(config.env, EnvConfig):
+        return config
+    update = {}
+    for name in ("env", "eval_env"):
+        env = getattr(config, name)
+        if env.flow_speed is None and env.speed_cap is None:
+            update[name] = env.model_copy(update={"flow_speed": flow.v_ref})
+    return config.model_copy(update=update) if update else config
 
 
 def check(config: RunConfig, flow: FlowField, eval_flow: FlowField) -> Prepared:
@@ -279,8 +293,11 @@ class Trainer:
         return [f"eval_{k}" for k in summarize([], names)]
 
     def evaluate(self) -> dict[str, float]:
+        # Imported here: uavflow.evaluate sits above uavflow.runs and imports it.
+        from uavflow.evaluate.runner import evaluate_policy
+
         t = self.config.training
-        stats = evaluate(self.agent.policy(), self.eval_env, t.eval_episodes, t.eval_seed)
+        stats = evaluate_policy(self.agent.policy(), self.eval_env, t.eval_episodes, t.eval_seed)
         return {f"eval_{k}": v for k, v in stats.items()}
 
     def checkpoint(self, name: str, policy_only: bool = False, replay: bool = True) -> Path:
