@@ -7,11 +7,13 @@
 #      on exactly the same episodes,
 #   5. the run's figures in runs/<id>/plots/.
 # STEPS (default 300000) sets the training budget; the paper-level budget is far larger.
+# SEED (default 0) the run's seed (benchmarks/main_job_seeds.py runs seeds 0-4).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 UAVFLOW=${UAVFLOW:-.venv/bin/uavflow}
 STEPS=${STEPS:-300000}
 EPISODES=${EPISODES:-1000}
+SEED=${SEED:-0}
 
 mapfile -t FLOWS < <("$UAVFLOW" flow generate --cached)
 TRAIN=${FLOWS[0]}
@@ -19,7 +21,7 @@ HELDOUT=${FLOWS[1]}
 "$UAVFLOW" flow info "$TRAIN"
 "$UAVFLOW" flow show "$TRAIN" --out runs/default_flow.png
 
-RUN=$("$UAVFLOW" train --algo ppo-lstm --flow "$TRAIN" --eval-flow "$HELDOUT" --steps "$STEPS")
+RUN=$("$UAVFLOW" train --algo ppo-lstm --flow "$TRAIN" --eval-flow "$HELDOUT" --steps "$STEPS" --seed "$SEED")
 "$UAVFLOW" eval "$RUN" --flow "$HELDOUT" --episodes "$EPISODES"
 "$UAVFLOW" eval "$RUN" --flow "$HELDOUT" --episodes "$EPISODES" --policy straight
 "$UAVFLOW" eval "$RUN" --flow "$HELDOUT" --episodes "$EPISODES" --policy planner
