@@ -224,7 +224,7 @@ def test_cli_select_table_and_errors(run, tmp_path, monkeypatch, capsys):
     assert code == 0, err
     assert "selected" in err and "step_" in out
     code, out, err = run_cli(monkeypatch, capsys, "select", tmp_path)
-    assert code != 0 and "is not a run directory" in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and "is not a run directory" in err and len(err.strip().splitlines()) == 1
 
 
 def test_cli_eval_json_and_table(run, monkeypatch, capsys):
@@ -251,7 +251,7 @@ def test_cli_bad_input_is_one_line_and_nonzero(run, tmp_path, monkeypatch, capsy
     ]
     for args, message in cases:
         code, out, err = run_cli(monkeypatch, capsys, *args)
-        assert code != 0, args
+        assert code == 2, args
         assert message in err and len(err.strip().splitlines()) == 1, err
         assert "Traceback" not in err
 

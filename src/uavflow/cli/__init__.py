@@ -1,7 +1,8 @@
 """The ``uavflow`` command line: a thin typer layer over the library.
 
-Each sub-module adds its commands to :data:`app`; no logic lives here beyond
-turning :class:`uavflow.errors.UavflowError` into one line on stderr and exit 2.
+Each sub-module adds its commands to :data:`app`; no logic lives here beyond turning
+:class:`uavflow.errors.UavflowError` and the parser's usage errors into one line on stderr
+and exit 2.
 """
 
 from __future__ import annotations
@@ -9,8 +10,9 @@ from __future__ import annotations
 import sys
 
 import typer
+from rich.markup import escape
 
-from uavflow.cli._app import app, err_console
+from uavflow.cli._app import app, err_console, say
 from uavflow.errors import UavflowError
 
 # Command modules register themselves on import (order = order in --help).
@@ -21,12 +23,38 @@ from uavflow.cli import evaluate as _evaluate  # noqa: E402,F401  isort: skip
 from uavflow.cli import validate as _validate  # noqa: E402,F401  isort: skip
 
 
+def _error(message: str) -> None:
+    say(err_console, f"[bold red]error:[/] {escape(message)}", markup=True)
+
+
+def usage_message(exc: typer.TyperException) -> str:
+    """One line for a parser error: click's message, lower-cased like ours, plus a help hint.
+
+    typer 0.29 vendors click as ``typer._click`` (there is no ``click`` to import); its
+    ``ClickException``, and so ``UsageError``, ``BadParameter``, ``NoSuchOption``, ...,
+    derives from the public ``typer.TyperException``, which is what :func:`main` catches.
+    """
+    text = " ".join(exc.format_message().split()).rstrip(".")
+    if len(text) > 1 and text[0].isupper() and text[1].islower():
+        text = text[0].lower() + text[1:]
+    ctx = getattr(exc, "ctx", None)
+    if ctx is not None:
+        if text == "missing command" and hasattr(ctx.command, "list_commands"):
+            # A bare group (`uavflow`, `uavflow flow`): name what it offers.
+            text += f"; choose one of {', '.join(sorted(ctx.command.list_commands(ctx)))}"
+        text += f" (see {ctx.command_path} --help)"
+    return text
+
+
 def main() -> None:
     """Console-script entry point."""
     try:
-        code = app(standalone_mode=False)  # a typer.Exit(n) comes back as n
+        code = app(prog_name="uavflow", standalone_mode=False)  # typer.Exit(n) returns n
     except UavflowError as exc:
-        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        _error(str(exc))
+        sys.exit(2)
+    except typer.TyperException as exc:
+        _error(usage_message(exc))
         sys.exit(2)
     except typer.Abort:
         err_console.print("[bold red]aborted[/]")
@@ -34,17 +62,8 @@ def main() -> None:
     except KeyboardInterrupt:
         err_console.print("[bold red]interrupted[/]")
         sys.exit(130)
-    except SystemExit:
-        raise
-    except Exception as exc:  # click usage errors and the like
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            sys.exit(exc.exit_code)
-        raise
     if isinstance(code, int) and code:
         sys.exit(code)
 
 
-__all__ = ["app", "main"]
+__all__ = ["app", "main", "usage_message"]

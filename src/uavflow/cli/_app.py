@@ -3,20 +3,36 @@
 from __future__ import annotations
 
 import json
+import time
 from typing import Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from uavflow import __version__
 
-console = Console()
-err_console = Console(stderr=True)
+#: Width of a console that is not a terminal (a pipe, a file, a CI log). Rich would assume 80
+#: columns and wrap paths and commands mid-word and cut progress lines; nothing reads the
+#: width of a pipe, so tables there get their natural width instead.
+PIPE_WIDTH = 1000
+
+
+def make_console(stderr: bool = False) -> Console:
+    """A rich console; on a non-terminal it neither wraps nor truncates what it prints."""
+    console = Console(stderr=stderr)
+    if not console.is_terminal:
+        console = Console(stderr=stderr, width=PIPE_WIDTH, soft_wrap=True)
+    return console
+
+
+console = make_console()
+err_console = make_console(stderr=True)
 
 app = typer.Typer(
     name="uavflow",
     help="Train and judge deep-RL navigation of UAVs through turbulent urban flow.",
-    no_args_is_help=True,
+    no_args_is_help=False,
     add_completion=False,
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
@@ -41,3 +57,36 @@ def _root(
 def print_json(obj: Any) -> None:
     """Machine-readable output for pipelines: plain JSON on stdout, nothing else."""
     typer.echo(json.dumps(obj, indent=2, default=str))
+
+
+def say(target: Console, text: str, markup: bool = False) -> None:
+    """Print one line whole, never wrapped by rich (paths and commands stay copyable)."""
+    target.print(text if markup else escape(text), highlight=False, soft_wrap=True)
+
+
+class LineProgress:
+    """Progress for a non-terminal: a plain line now and then, instead of a redrawn bar.
+
+    A line is printed on the first call, whenever ``step`` of the total or ``every_s``
+    seconds have passed since the last line, and when the work is complete.
+    """
+
+    def __init__(self, target: Console, step: float = 0.1, every_s: float = 60.0) -> None:
+        self.target, self.step, self.every_s = target, step, every_s
+        self._last: tuple[float, float] | None = None  # (done, time) of the last line
+        self._start = time.monotonic()
+
+    def __call__(self, done: float, total: float | None, text: str) -> None:
+        """Report ``done`` of ``total`` units; ``text`` is the line to print if one is due."""
+        now = time.monotonic()
+        complete = total is not None and done >= total
+        if self._last is not None and not complete:
+            last_done, last_t = self._last
+            far = total is not None and total > 0 and done - last_done >= self.step * total
+            if not far and now - last_t < self.every_s:
+                return
+        if self._last is not None and self._last[0] == done:
+            return  # nothing new (e.g. the final update repeats the last one)
+        self._last = (done, now)
+        elapsed = time.strftime("%H:%M:%S", time.gmtime(now - self._start))
+        say(self.target, f"{text}  [{elapsed}]")

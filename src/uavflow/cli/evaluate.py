@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
-from uavflow.cli._app import app, console, err_console, print_json
+from uavflow.cli._app import LineProgress, app, console, err_console, print_json, say
 from uavflow.errors import UavflowError
 
 
@@ -22,14 +25,20 @@ def _mean(stat: dict[str, Any], fmt: str = ".3f") -> str:
     return f"{stat['mean']:{fmt}} ± {stat['std']:{fmt}}"
 
 
-def _summary_table(doc: dict[str, Any]) -> Table:
-    s = doc["summary"]
+def _summary_title(doc: dict[str, Any]) -> str:
     p = doc["pilot"]
     who = (f"{p['algo']} {p['checkpoint']} ({p['run']})" if p["kind"] == "policy"
            else f"baseline {p['name']}")
     mode = "deterministic" if p.get("deterministic", True) else "stochastic"
-    table = Table(title=f"{who} — {doc['episodes']} episodes, seed {doc['seed']}, {mode}, "
-                        f"flow {Path(doc['flow']['path']).name}", title_justify="left")
+    return (f"{who} — {doc['episodes']} episodes, seed {doc['seed']}, {mode}, "
+            f"flow {Path(doc['flow']['path']).name}")
+
+
+def _summary_table(doc: dict[str, Any]) -> Table:
+    """The outcome table; its title goes on a line of its own (a rich title wraps at the
+    table's width)."""
+    s = doc["summary"]
+    table = Table()
     table.add_column("", style="bold cyan")
     table.add_column("value", justify="right")
     for name, r in s["rates"].items():
@@ -59,9 +68,10 @@ def eval_cmd(
     run: Path | None = typer.Argument(None, help="A run directory (runs/<id>)."),
     policy: str | None = typer.Option(
         None, "--policy", help="Fly a baseline instead of the run's policy: straight, planner."),
-    checkpoint: str = typer.Option(
-        "best", "--checkpoint", "-c",
-        help="best, last, selected (see uavflow select), step_<n> or a checkpoint file."),
+    checkpoint: str | None = typer.Option(
+        None, "--checkpoint", "-c", show_default=False,
+        help="best (the default; last for a run that never evaluated during training), "
+             "last, selected (see uavflow select), step_<n> or a checkpoint file."),
     flow: Path | None = typer.Option(
         None, "--flow", help="Flow file (default: the run's held-out record; for a baseline "
                              "without a run, the built-in held-out record)."),
@@ -105,16 +115,29 @@ def eval_cmd(
         if sets or env_preset != "default":
             raise UavflowError("--env-preset/--set apply to baselines only; a run is "
                                "evaluated on its own env config")
-        result = evaluate_run(run, checkpoint, flow, episodes, seed, stochastic, envs)
+        result = evaluate_run(run, checkpoint or _default_checkpoint(run), flow, episodes,
+                              seed, stochastic, envs)
         out_dir = out or run / "eval"
     paths = write_result(result, out_dir, name)
     doc = load_result(paths["json"])
     if json_out:
         print_json({**doc, "paths": {k: str(v) for k, v in paths.items()}})
         return
+    say(console, _summary_title(doc))
     console.print(_summary_table(doc))
-    err_console.print(f"wrote {paths['json']}, {paths['episodes'].name}, "
-                      f"{paths['trajectories'].name}", highlight=False)
+    say(err_console, f"wrote {paths['json']}, {paths['episodes'].name}, "
+                     f"{paths['trajectories'].name}")
+
+
+def _default_checkpoint(run: Path) -> str:
+    """``best``; ``last`` (with a note on stderr) for a run that never evaluated during
+    training and so has no ``best.pt``."""
+    ckpts = run / "checkpoints"
+    if (ckpts / "best.pt").is_file() or not (ckpts / "last.pt").is_file():
+        return "best"  # a missing run or checkpoints: evaluate_run says what is wrong
+    say(err_console, "note: run has no 'best' checkpoint (it never evaluated during "
+                     "training); evaluating 'last'")
+    return "last"
 
 
 @app.command("plot", help=(
@@ -142,7 +165,7 @@ def plot_cmd(
     else:
         written = plot_run(run, result, out, episodes, seed, animate, trajectories)
     for w in written:
-        console.print(f"[green]{w.path}[/]  {w.what}", highlight=False)
+        say(console, f"[green]{escape(str(w.path))}[/]  {escape(w.what)}", markup=True)
 
 
 @app.command("compare", help=(
@@ -164,9 +187,10 @@ def compare_cmd(
         print_json({"rows": rows, "paired": not why, "files": [str(w.path) for w in written]})
         return
     if why:
-        err_console.print(f"[yellow]note:[/] not a paired comparison: the evaluations differ "
-                          f"in {', '.join(why)}", highlight=False)
-    table = Table(title="SR / CR with Wilson 95% intervals", title_justify="left")
+        say(err_console, f"[yellow]note:[/] not a paired comparison: the evaluations differ "
+                         f"in {escape(', '.join(why))}", markup=True)
+    say(console, "SR / CR with Wilson 95% intervals")
+    table = Table()
     for col in ("run", "evaluation", "SR", "CR", "return"):
         table.add_column(col)
     for r in rows:
@@ -174,7 +198,7 @@ def compare_cmd(
                       f"{r['return']:.2f}")
     console.print(table)
     for w in written:
-        console.print(f"[green]{w.path}[/]  {w.what}", highlight=False)
+        say(console, f"[green]{escape(str(w.path))}[/]  {escape(w.what)}", markup=True)
 
 
 @app.command("select", help=(
@@ -194,20 +218,16 @@ def select_cmd(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     json_out: bool = typer.Option(False, "--json", help="Print the selection as JSON."),
 ) -> None:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
     from uavflow.evaluate.selection import select_checkpoint
 
-    with Progress(TextColumn("validating"), BarColumn(), MofNCompleteColumn(),
-                  console=err_console, disable=quiet or json_out, transient=True) as bar:
-        task = bar.add_task("select", total=None)
-        doc = select_checkpoint(run, candidates, episodes, seed,
-                                progress=lambda i, n: bar.update(task, completed=i, total=n))
+    with _validation_progress(enabled=not (quiet or json_out)) as progress:
+        doc = select_checkpoint(run, candidates, episodes, seed, progress=progress)
     if json_out:
         print_json(doc)
         return
-    table = Table(title=f"{doc['run']}: {doc['episodes']} validation episodes per checkpoint, "
-                        f"seed {doc['seed']}", title_justify="left")
+    say(console, f"{doc['run']}: {doc['episodes']} validation episodes per checkpoint, "
+                 f"seed {doc['seed']}")
+    table = Table()
     for col in ("checkpoint", "env steps", "SR", "CR", "return"):
         table.add_column(col, justify="right" if col != "checkpoint" else "left")
     for r in sorted(doc["candidates"], key=lambda r: r["env_steps"]):
@@ -217,4 +237,22 @@ def select_cmd(
                       f"{100 * r['success_high']:.1f}]", f"{100 * r['crash']:.1f}%",
                       f"{r['return']:.2f}")
     console.print(table)
-    err_console.print(f"selected {doc['selected']} -> {doc['selected_path']}", highlight=False)
+    say(err_console, f"selected {doc['selected']} -> {doc['selected_path']}")
+
+
+@contextmanager
+def _validation_progress(enabled: bool) -> Iterator[Callable[[int, int], None] | None]:
+    """A ``progress(i, n)`` callback for select: a transient bar on a terminal, a plain
+    line now and then elsewhere, None when disabled."""
+    if not enabled:
+        yield None
+    elif not err_console.is_terminal:
+        lines = LineProgress(err_console)
+        yield lambda i, n: lines(i, n, f"validating {i}/{n} checkpoints")
+    else:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+        with Progress(TextColumn("validating"), BarColumn(), MofNCompleteColumn(),
+                      console=err_console, transient=True) as bar:
+            task = bar.add_task("select", total=None)
+            yield lambda i, n: bar.update(task, completed=i, total=n)

@@ -5,15 +5,16 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
-from uavflow.cli._app import app, console, print_json
+from uavflow.cli._app import app, console, print_json, say
 from uavflow.errors import UavflowError
 from uavflow.flow.dataset import open_flow
 
 flow_app = typer.Typer(
     help="Generate, inspect and render flow records (netCDF, the DESIGN.md contract).",
-    no_args_is_help=True,
+    no_args_is_help=False,
 )
 app.add_typer(flow_app, name="flow")
 
@@ -30,7 +31,8 @@ def info(
         print_json(facts)
         return
     g, t = facts["grid"], facts["time"]
-    table = Table(title=f"{file}", show_header=False, title_justify="left")
+    say(console, str(file))  # a line of its own: a rich title wraps at the table's width
+    table = Table(show_header=False)
     table.add_column(style="bold cyan")
     table.add_column()
     table.add_row("title", str(facts["title"]))
@@ -89,7 +91,7 @@ def show(
             frame += flow.nt
         target = out if out is not None else file.with_suffix(".png")
         render_flow_png(flow, target, frame, component)
-    console.print(f"wrote {target}")
+    say(console, f"wrote {target}")
 
 
 @flow_app.command("generate")
@@ -146,7 +148,7 @@ def generate(
             print_json({name: c.help for name, c in CASES.items()})
         else:
             for name, c in CASES.items():
-                console.print(f"[bold cyan]{name}[/]  {c.help}", highlight=False)
+                say(console, f"[bold cyan]{name}[/]  {escape(c.help)}", markup=True)
         return
     extra = {}
     for item in option:
@@ -175,4 +177,4 @@ def generate(
         print_json({"paths": [str(p) for p in paths]})
         return
     for p in paths:
-        console.print(str(p), highlight=False, soft_wrap=True)
+        say(console, str(p))

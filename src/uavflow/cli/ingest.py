@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from uavflow.cli._app import app, console
+from uavflow.cli._app import app, console, say
 from uavflow.errors import ConfigError
 from uavflow.flow.ingest import FORMATS, GridSpec, ingest
 
@@ -89,5 +89,5 @@ def ingest_cmd(
     with xr.open_dataset(path, engine="netcdf4") as ds:  # lazy: u, v stay on disk
         nt, ny_, nx_ = ds.sizes["time"], ds.sizes["y"], ds.sizes["x"]
         n_obst, solid = ds.sizes["obstacle"], float(ds["solid"].values.mean())
-    console.print(f"wrote {path}: {nt} frame(s) on {nx_} x {ny_}, {n_obst} obstacle(s), "
-                  f"solid fraction {solid:.2%}", highlight=False, soft_wrap=True)
+    say(console, f"wrote {path}: {nt} frame(s) on {nx_} x {ny_}, {n_obst} obstacle(s), "
+                 f"solid fraction {solid:.2%}")

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from uavflow.cli._app import app, err_console
+from uavflow.cli._app import LineProgress, app, err_console, say
 from uavflow.errors import ConfigError
 
 ALGOS = ("ppo-lstm", "ppo", "td3")
@@ -70,35 +72,57 @@ def train(
         trainer = start_run(prepare(spec, flow, eval_flow), runs_dir, argv)
 
     cfg = trainer.config
-    err_console.print(f"[bold]{cfg.algo}[/] run [cyan]{trainer.run_dir}[/] "
+    err_console.print(f"[bold]{cfg.algo}[/] run [cyan]{escape(str(trainer.run_dir))}[/] "
                       f"({cfg.agent.num_envs} envs, {cfg.training.threads} thread(s))",
-                      highlight=False)
+                      highlight=False, soft_wrap=True)
+    total = cfg.training.total_steps
+    if quiet:
+        result = trainer.run()
+    elif err_console.is_terminal:
+        result = _run_with_bar(trainer, total)
+    else:  # a log file or a pipe: a plain line now and then
+        report = LineProgress(err_console)
+        result = trainer.run(
+            on_iteration=lambda row: report(row["env_steps"], total, _line(row, total)))
+    ev = result.last_eval
+    if ev:
+        say(err_console, f"eval: SR {ev['eval_success_rate']:.1%}, CR "
+                         f"{ev['eval_crash_rate']:.1%}, return {ev['eval_return_mean']:.2f} "
+                         f"over {ev['eval_episodes']:.0f} held-out episodes")
+    if result.status == "interrupted":
+        say(err_console, f"interrupted at {result.env_steps:,} steps; checkpoint written. "
+                         f"Resume: uavflow train --resume {result.run_dir}")
+        typer.echo(str(result.run_dir))
+        raise typer.Exit(130)
+    typer.echo(str(result.run_dir))
+
+
+def _fields(row: dict[str, Any]) -> dict[str, str]:
+    """Steps/s, rolling return and success rate of an iteration row, formatted."""
+    ret, sr = row.get("rolling_return_mean"), row.get("rolling_success_rate")
+    return {"sps": f"{row['steps_per_s']:,.0f}",
+            "ret": "-" if ret is None or ret != ret else f"{ret:.2f}",
+            "sr": "-" if sr is None or sr != sr else f"{sr:.1%}"}
+
+
+def _line(row: dict[str, Any], total: int) -> str:
+    """The plain progress line of a non-terminal (a log file, a pipe)."""
+    f = _fields(row)
+    return (f"train {row['env_steps']:,}/{total:,} steps, {f['sps']} steps/s, "
+            f"return {f['ret']}, SR {f['sr']}")
+
+
+def _run_with_bar(trainer: Any, total: int) -> Any:
+    """Train under a live rich progress bar (a terminal only)."""
     progress = Progress(
         TextColumn("[bold]{task.description}"), BarColumn(),
         TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
         TextColumn("{task.fields[sps]:>7} steps/s"), TextColumn("return {task.fields[ret]:>7}"),
         TextColumn("SR {task.fields[sr]:>6}"), TimeElapsedColumn(), TimeRemainingColumn(),
-        console=err_console, disable=quiet,
+        console=err_console,
     )
     with progress:
-        task = progress.add_task("train", total=cfg.training.total_steps,
-                                 completed=trainer.agent.env_steps, sps="-", ret="-", sr="-")
-
-        def on_iteration(row: dict) -> None:
-            ret, sr = row.get("rolling_return_mean"), row.get("rolling_success_rate")
-            progress.update(task, completed=row["env_steps"], sps=f"{row['steps_per_s']:,.0f}",
-                            ret="-" if ret != ret else f"{ret:.2f}",
-                            sr="-" if sr != sr else f"{sr:.1%}")
-
-        result = trainer.run(on_iteration=on_iteration)
-    ev = result.last_eval
-    if ev:
-        err_console.print(f"eval: SR {ev['eval_success_rate']:.1%}, CR {ev['eval_crash_rate']:.1%}"
-                          f", return {ev['eval_return_mean']:.2f} over "
-                          f"{ev['eval_episodes']:.0f} held-out episodes", highlight=False)
-    if result.status == "interrupted":
-        err_console.print(f"interrupted at {result.env_steps:,} steps; checkpoint written. "
-                          f"Resume: uavflow train --resume {result.run_dir}", highlight=False)
-        typer.echo(str(result.run_dir))
-        raise typer.Exit(130)
-    typer.echo(str(result.run_dir))
+        task = progress.add_task("train", total=total, completed=trainer.agent.env_steps,
+                                 sps="-", ret="-", sr="-")
+        return trainer.run(on_iteration=lambda row: progress.update(
+            task, completed=row["env_steps"], **_fields(row)))

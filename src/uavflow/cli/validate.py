@@ -6,13 +6,14 @@ import sys
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
-from uavflow.cli._app import app, console, err_console, print_json
+from uavflow.cli._app import app, console, err_console, print_json, say
 from uavflow.validate import AGENTS, DEFAULT_FLOW, DEFAULT_PAIRS, DEFAULT_STEPS, GOALS
 
 validate_app = typer.Typer(help="Validate the solvers and agents against known answers.",
-                           no_args_is_help=True)
+                           no_args_is_help=False)
 app.add_typer(validate_app, name="validate")
 
 
@@ -72,5 +73,5 @@ def _summary(rep: dict) -> None:
         console.print(f"ON success {rep['on']['success_rate']:.1%}; T_RL/T_ON over "
                       f"{r['pairs']} pairs: median {r['median']:.3f}, 10-90% "
                       f"[{r['q10']:.3f}, {r['q90']:.3f}], max {r['max']:.3f}", highlight=False)
-    console.print(f"wall {rep['wall_s']['total']:.0f} s; report "
-                  f"[cyan]{rep['files']['markdown']}[/]", highlight=False)
+    say(console, f"wall {rep['wall_s']['total']:.0f} s; report "
+                 f"[cyan]{escape(str(rep['files']['markdown']))}[/]", markup=True)

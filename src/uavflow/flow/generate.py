@@ -417,14 +417,17 @@ class _Progress:
         self._bar: Any = None
 
     def __enter__(self) -> _Progress:
-        if self.enabled:
-            from rich.console import Console
+        from rich.console import Console
+
+        console = Console(stderr=True)
+        # On a pipe or a file rich would print the final bar cut at 80 columns: print none.
+        if self.enabled and console.is_terminal:
             from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
             self._bar = Progress(
                 TextColumn("[bold]{task.description}"), BarColumn(),
                 TextColumn("t = {task.completed:7.2f} / {task.total:.2f} h/U"),
-                TimeRemainingColumn(), console=Console(stderr=True), transient=False)
+                TimeRemainingColumn(), console=console, transient=False)
             self._bar.__enter__()
             self._task = self._bar.add_task(f"simulating {self.label}", total=self.total)
         return self

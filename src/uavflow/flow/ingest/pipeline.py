@@ -221,7 +221,9 @@ def _progress(idx: np.ndarray, enabled: bool, output: str | os.PathLike[str]):
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
+    console = Console(stderr=True)
+    # No bar on a pipe or a file (rich would leave one cut at 80 columns there).
     with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                  TimeRemainingColumn(), console=Console(stderr=True), disable=not enabled,
-                  transient=True) as bar:
+                  TimeRemainingColumn(), console=console,
+                  disable=not (enabled and console.is_terminal), transient=True) as bar:
         yield from bar.track(idx, description=f"ingest -> {Path(output).name}")
