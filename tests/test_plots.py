@@ -120,3 +120,148 @@ def test_compare_uses_a_log_axis_for_runs_of_very_different_lengths(episodes, lo
     ax_return, ax_rates = figs[0].axes[:2]
     assert ax_return.get_xscale() == ax_rates.get_xscale() == ("log" if log else "linear")
     assert ("log scale" in ax_rates.get_xlabel()) == log
+
+
+def _capture_figures(monkeypatch, module):
+    figs = []
+    monkeypatch.setattr(module, "save_figure", lambda fig, path: figs.append(fig) or path)
+    return figs
+
+
+def _plateau_metrics(n=200, sr=0.55, seed=0):
+    """A real-looking run that plateaus at a middling success rate (SR ~ sr, CR ~ 0.1):
+    the right end of the rate panel, where a 'center right' legend used to sit."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    rise = 1 - np.exp(-k / 40)
+    every = np.where(k % 10 == 0, 1.0, np.nan)
+    train_sr = np.clip(sr * rise + rng.normal(0, 0.03, n), 0, 1)
+    train_cr = np.clip(0.1 + 0.3 * np.exp(-k / 30) + rng.normal(0, 0.02, n), 0, 1)
+    return {"episodes": np.full(n, 64.0), "return_mean": -60 + 90 * rise + rng.normal(0, 6, n),
+            "rolling_success_rate": train_sr, "rolling_crash_rate": train_cr,
+            "eval_success_rate": every * np.clip(train_sr + rng.normal(0, 0.04, n), 0, 1),
+            "eval_crash_rate": every * train_cr}
+
+
+def test_learning_curve_legends_stay_off_the_data(monkeypatch, tmp_path):
+    from matplotlib.transforms import Bbox
+
+    from uavflow.plots import training
+
+    figs = _capture_figures(monkeypatch, training)
+    metrics = _plateau_metrics()
+    training.render_learning_curve(metrics, tmp_path / "lc.png")
+    fig = figs[0]
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    ax_return, ax_rates = fig.axes[:2]
+    x = np.cumsum(metrics["episodes"])
+    tail = x >= x[0] + 0.8 * (x[-1] - x[0])
+    for ax, keys in ((ax_rates, ("rolling_success_rate", "eval_success_rate")),
+                     (ax_return, ("return_mean",))):
+        scale = 1.0 if ax is ax_return else 100.0
+        pts = np.concatenate([np.column_stack([x[tail], scale * metrics[k][tail]])
+                              for k in keys])
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        disp = ax.transData.transform(pts)
+        region = Bbox.from_extents(*disp.min(axis=0), *disp.max(axis=0))
+        legend = ax.get_legend().get_window_extent(renderer)
+        assert not legend.overlaps(region), (ax.get_ylabel(), legend, region)
+
+
+def test_learning_curve_legend_markers_look_like_the_plotted_ones(monkeypatch, tmp_path):
+    from matplotlib.colors import to_rgba
+
+    from uavflow.plots import training
+
+    figs = _capture_figures(monkeypatch, training)
+    training.render_learning_curve(_plateau_metrics(), tmp_path / "lc.png", colour="tab:red")
+    ax = figs[0].axes[1]
+    plotted = {line.get_marker(): line for line in ax.get_lines()
+               if line.get_marker() not in (None, "None", "") and len(line.get_xdata())}
+    assert set(plotted) == {"o", "x"}
+    handles = {h.get_marker(): h for h in ax.get_legend().legend_handles
+               if h.get_marker() not in (None, "None", "")}
+    for marker, line in plotted.items():
+        h = handles[marker]
+        assert to_rgba(h.get_color()) == to_rgba(line.get_color()) == to_rgba("tab:red")
+        assert to_rgba(h.get_markerfacecolor()) == to_rgba(line.get_markerfacecolor())
+        assert to_rgba(h.get_markeredgecolor()) == to_rgba(line.get_markeredgecolor())
+
+
+def test_mu_sigma_shows_a_success_and_says_which(monkeypatch, tmp_path):
+    from uavflow.plots import training
+
+    pick = training.pick_shown_episode
+    assert pick(["crash", "success", "success"], ["success", "crash", "success"]) == 2
+    assert pick(["crash", "crash", "success"], ["timeout", "success", "crash"]) == 1
+    assert pick(["crash", "success"], ["crash", "timeout"]) == 1
+    assert pick(["crash", "crash"], ["timeout", "crash"]) == 0
+    assert pick((), ()) == 0
+
+    lengths = {"early": [30, 50, 44, 20], "late": [25, 41, 38, 60]}
+    outcomes = {"early": ["crash", "timeout", "success", "success"],
+                "late": ["out_of_bounds", "success", "success", "crash"]}
+    traces = []
+    for name in ("early", "late"):
+        mean = np.full((4, 60, 2), np.nan)
+        std = np.full((4, 60, 2), np.nan)
+        for e, n in enumerate(lengths[name]):
+            mean[e, :n], std[e, :n] = e + 1.0, 0.1 * (e + 1)
+        traces.append(training.PolicyTrace(name, mean, std, outcomes[name], lengths[name]))
+    figs = _capture_figures(monkeypatch, training)
+    training.render_mu_sigma(*traces, tmp_path / "ms.png", title="ppo")
+    fig = figs[0]
+    title = fig.get_suptitle()
+    assert "episode 2" in title and "early: success" in title and "late: success" in title
+    early_line, late_line = fig.axes[0].get_lines()
+    assert len(early_line.get_ydata()) == 44 and len(late_line.get_ydata()) == 38
+    np.testing.assert_array_equal(early_line.get_ydata(), 3.0)  # episode 2's actions
+    assert [t.get_text() for t in fig.axes[0].get_legend().get_texts()] == [
+        "early: success", "late: success"]
+
+
+def _gif_frames(path):
+    with Image.open(path) as gif:
+        frames = []
+        for i in range(gif.n_frames):
+            gif.seek(i)
+            frames.append(np.asarray(gif.convert("RGB")))
+    return np.stack(frames)
+
+
+def test_episode_gif_has_one_palette_a_fixed_target_and_a_smooth_colour_map(tmp_path):
+    import matplotlib
+    from scipy.spatial import cKDTree
+
+    from uavflow.envs.testing import paper_geometry_flow
+    from uavflow.plots.trajectories import render_episode_animation
+
+    flow = paper_geometry_flow("waves", frames=24)
+    steps = 14
+    k = np.arange(steps + 1)
+    traj = {"position": np.stack([-1.5 + 0.15 * k, 0.6 + 0.06 * k], 1)[None],
+            "time": (flow.time[0] + flow.dt * k)[None], "heading": np.full((1, steps + 1), 0.4),
+            "length": np.array([steps]), "outcome": np.array(["success"]),
+            "start_frame": np.array([0]), "target": np.array([[2.5, 2.2]])}
+    frames = _gif_frames(render_episode_animation(flow, traj, 0, tmp_path / "e.gif",
+                                                  target_radius=0.2))
+    assert frames.shape[0] == steps + 1
+    # One palette for the whole animation.
+    codes = frames.astype(np.int32) @ np.array([1 << 16, 1 << 8, 1], dtype=np.int32)
+    assert np.unique(codes).size <= 256
+    # The target star is gold, the same gold in every frame.
+    gold = np.array([255, 215, 0])
+    dist = np.abs(frames[0].astype(int) - gold).sum(-1)
+    rows, cols = np.nonzero(dist <= 40)
+    assert rows.size > 10
+    centre = frames[:, int(np.median(rows)), int(np.median(cols))]
+    assert (centre == gold).all(), np.unique(centre, axis=0)
+    # The colour bar (the column in the right fifth showing most colour-map colours) keeps
+    # well over 100 distinct levels: not banded.
+    lut = np.round(255 * matplotlib.colormaps["RdBu_r"](np.linspace(0, 1, 256))[:, :3])
+    right = frames[0, :, int(0.8 * frames.shape[2]):].astype(int)
+    on_map = cKDTree(lut).query(right.reshape(-1, 3), p=1)[0].reshape(right.shape[:2]) <= 12
+    col = int(np.argmax(on_map.sum(0)))
+    levels = np.unique(right[on_map[:, col], col], axis=0)
+    assert on_map[:, col].sum() > 150 and len(levels) > 135, len(levels)

@@ -10,6 +10,7 @@ import numpy as np
 from uavflow.envs.config import EnvConfig
 from uavflow.envs.core import EnvCore, FlowLike
 from uavflow.envs.kernel import OUTCOME_CODES, OUTCOMES
+from uavflow.envs.render import RENDER_FPS, RENDER_MODES, EnvRenderer, check_render_mode
 from uavflow.errors import UavflowError
 
 
@@ -28,8 +29,10 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
 
     integrated by classical RK4 (``substeps`` per agent step) with the flow
     sampled at every stage, bilinear in space and linear in time. After each RK4
-    step ``|v|`` is capped at ``speed_cap_factor * v_max`` (1.4 v_max), v_max the
-    largest flow speed over all frames of the record. The flow field never
+    step ``|v|`` is capped at ``speed_cap_factor * flow_speed`` (1.4 U_ref), U_ref
+    the record's robust top speed (``FlowField.v_ref``, the 99.99th percentile of
+    the speed over fluid nodes and frames; ``uavflow train`` freezes the training
+    record's value in the run's config). The flow field never
     appears in the observation: the agent feels it only through its own motion
     (and, with ``sensors.motion``, the difference of its ground and air speeds).
 
@@ -54,15 +57,16 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
     |------|-----------------------------------------------------|------|--------------|
     | 0    | heading ``theta``, wrapped to [-pi, pi)             | -pi  | pi           |
     | 1    | bearing ``phi`` of the target relative to heading   | -pi  | pi           |
-    | 2    | distance ``d0`` to the target                       | 0    | ``d0_max``   |
+    | 2    | distance ``d0`` to the target                       | 0    | float32 max  |
     | 3-11 | range finder k = -4..4, at relative angle 2*pi*k/9  | 0    | sensor range |
 
     Index 7 (k = 0) looks straight ahead; k < 0 is to the right (clockwise).
     Rays are cast analytically against the buildings (rectangles, and circles if
     the record has any), and against the ground ``y = ymin`` when
     ``sensors.ground``; a ray that sees nothing reads the sensor range.
-    ``d0_max`` is the domain diagonal plus one step's reach (the UAV can end one
-    step outside the domain).
+    The bounds depend only on the config (so a training and a held-out env have
+    equal spaces); what the flow adds is unbounded, as in CartPole: ``d0`` after
+    a last step out of the domain, and the ground velocity below.
 
     With ``sensors.motion`` (on in ``default``, off in ``paper``) the box is
     ``(17,)``, five more entries in the heading frame (forward, left):
@@ -70,7 +74,7 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
     | Num   | Observation                                   | Bound (+-)                 |
     |-------|-----------------------------------------------|----------------------------|
     | 12-13 | airspeed ``v``                                | speed cap                  |
-    | 14-15 | ground velocity ``v + v_flow``                | speed cap + v_max          |
+    | 14-15 | ground velocity ``v + v_flow``                | float32 max                |
     | 16    | angular velocity ``omega``                    | omega_dot_max * T_max      |
 
     ## Rewards
@@ -96,7 +100,9 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
     Start ``x ~ U(-1.8, -1.0)``, ``y ~ U(0.2, 1.0)`` (before the first building),
     target ``x ~ U(2.2, 3.8)``, ``y ~ U(0.2, 1.0)`` (after the second), heading
     ``~ U(0, pi/2)``, velocity ``initial_speed`` (0) along the heading, ``omega = 0``,
-    the starting snapshot uniform over ``start_frames`` (all frames by default).
+    the starting snapshot uniform over ``start_frames`` (by default every frame
+    from which a whole episode, ``max_steps * dt``, fits inside the record; every
+    frame on a record periodic in time, where time wraps).
     Every draw is a function of (seed, episode index) only: ``reset(seed=s)``
     starts episode 0 of stream ``s``, each later ``reset()`` the next episode, so
     a seed fixes a whole sequence of episodes (paired evaluation). ``reset``
@@ -107,10 +113,16 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Checked after each step, first match wins (exactly one outcome per episode):
 
-    1. crash (terminated): the straight segment of the step meets a building;
-    2. out_of_bounds (terminated): the UAV left the domain (ground included);
-    3. success (terminated): within ``target_radius`` (0.2) of the target;
-    4. timeout (truncated): ``max_steps`` (80) steps taken.
+    Judged on the straight segment of the step (at the speed cap one step covers
+    more than the target's diameter), by what the segment meets first (ties in
+    this order):
+
+    1. crash (terminated): a building;
+    2. out_of_bounds (terminated): the domain boundary (ground included), when the
+       step ends outside it;
+    3. success (terminated): the disc of ``target_radius`` (0.2) around the target,
+       also when the segment passes through it;
+    4. timeout (truncated): none of these, and ``max_steps`` (80) steps taken.
 
     Calling :meth:`step` after the end without :meth:`reset` raises
     :class:`~uavflow.errors.UavflowError`.
@@ -138,6 +150,16 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
     - ``config``: an :class:`~uavflow.envs.config.EnvConfig`, a dict of it, or a
       preset name (``"paper"``, ``"default"``; None = ``"default"``).
 
+    ## Rendering
+
+    ``render_mode="rgb_array"``: :meth:`render` returns a 640 x H uint8 RGB frame (H from
+    the domain's aspect ratio): the streamwise velocity at the env's current time, the
+    buildings, the target disc, the UAV (a triangle along its heading) with its trail in
+    the episode, and the nine range finders as segments of their readings. ``"human"``
+    shows that frame in a matplotlib window after every reset and step, at
+    ``metadata["render_fps"]`` (10: one frame per step; the flow's time has no wall-clock
+    meaning); headless it draws without a window. See :mod:`uavflow.envs.render`.
+
     ## Vectorized environment
 
     ``gym.make_vec("uavflow/UrbanFlow-v0", num_envs=N,
@@ -150,14 +172,14 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
     * v0: initial version.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": list(RENDER_MODES),
+                                          "render_fps": RENDER_FPS}
     #: The outcome names of ``info["outcome"]``, by the codes the vector env reports.
     outcome_names: ClassVar[dict[int, str]] = OUTCOME_CODES
 
     def __init__(self, flow: FlowLike = None, config: EnvConfig | dict | str | None = None,
                  render_mode: str | None = None) -> None:
-        if render_mode is not None:
-            raise UavflowError(f"UrbanFlowEnv has no render modes, got {render_mode!r}")
+        self.render_mode = check_render_mode("UrbanFlowEnv", render_mode)
         self.core = EnvCore(1, flow, config)
         self.config = self.core.config
         self.flow = self.core.flow
@@ -165,6 +187,7 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = self.core.observation_space
         self._mask = np.ones(1, dtype=bool)
         self._active = False
+        self._renderer = EnvRenderer(self.core, render_mode) if render_mode else None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -183,6 +206,8 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
             "target": facts["target"][0],
             "start_frame": int(facts["start_frame"][0]),
         }
+        if self._renderer is not None:
+            self._renderer.observe(restart=True)
         return core.obs[0].copy(), info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -199,5 +224,17 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
             info["outcome"] = OUTCOMES[int(stats.pop("outcome")[0])]
             for k, v in stats.items():
                 info[k] = v[0].item()
+        if self._renderer is not None:
+            self._renderer.observe(restart=False)
         return (core.obs[0].copy(), float(core.rew[0]), bool(core.terminated[0]),
                 bool(core.truncated[0]), info)
+
+    def render(self) -> np.ndarray | None:
+        """The current frame, (H, W, 3) uint8 (``rgb_array``); shows it and returns None
+        (``human``); None without a render mode."""
+        return None if self._renderer is None else self._renderer.render()
+
+    def close(self) -> None:
+        """Close the render window and figure, if any."""
+        if self._renderer is not None:
+            self._renderer.close()

@@ -12,6 +12,7 @@ from gymnasium.vector.utils import batch_space
 from uavflow.envs.config import EnvConfig
 from uavflow.envs.core import EnvCore, FlowLike
 from uavflow.envs.kernel import OUTCOME_CODES
+from uavflow.envs.render import RENDER_FPS, RENDER_MODES, EnvRenderer, check_render_mode
 from uavflow.errors import UavflowError
 
 __all__ = ["OUTCOME_CODES", "UrbanFlowVectorEnv"]
@@ -41,10 +42,14 @@ class UrbanFlowVectorEnv(VectorEnv):
       ``episode_return``, ``episode_length``, ``energy``, ``path_length``,
       ``flight_time`` (masked by "ended now"); on reset (and autoreset) steps
       ``episode_index``, ``start_frame``, ``target`` (masked by "reset now").
+    - Rendering (``render_mode`` as the single env's): :meth:`render` draws sub-env 0 only
+      and returns its one frame, (H, W, 3) uint8, not Gymnasium's tuple of one frame per
+      sub-env (thousands of them at training sizes); only sub-env 0's trail is recorded.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
-        "render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP,
+        "render_modes": list(RENDER_MODES), "render_fps": RENDER_FPS,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
     #: Outcome code -> name, read by the agents.
     outcome_names: ClassVar[dict[int, str]] = OUTCOME_CODES
@@ -52,8 +57,7 @@ class UrbanFlowVectorEnv(VectorEnv):
     def __init__(self, num_envs: int, flow: FlowLike = None,
                  config: EnvConfig | dict | str | None = None,
                  render_mode: str | None = None) -> None:
-        if render_mode is not None:
-            raise UavflowError(f"UrbanFlowVectorEnv has no render modes, got {render_mode!r}")
+        render_mode = check_render_mode("UrbanFlowVectorEnv", render_mode)
         self.core = EnvCore(num_envs, flow, config)
         self.num_envs = self.core.n
         self.config = self.core.config
@@ -62,8 +66,9 @@ class UrbanFlowVectorEnv(VectorEnv):
         self.single_observation_space = self.core.observation_space
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.render_mode = None
+        self.render_mode = render_mode
         self._started = False
+        self._renderer = EnvRenderer(self.core, render_mode) if render_mode else None
 
     def reset(self, *, seed: int | list[int] | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
@@ -89,6 +94,8 @@ class UrbanFlowVectorEnv(VectorEnv):
         core.reset(mask, seeds, options)
         core.seeded = True
         self._started = True
+        if self._renderer is not None and mask[0]:
+            self._renderer.observe(restart=True)
         return core.obs.copy(), self._start_info(mask)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
@@ -110,6 +117,8 @@ class UrbanFlowVectorEnv(VectorEnv):
                 info[f"_{k}"] = ended
         if core.reset_now.any():
             info.update(self._start_info(core.reset_now.copy()))
+        if self._renderer is not None:
+            self._renderer.observe(restart=bool(core.reset_now[0]))
         return (core.obs.copy(), core.rew.copy(), core.terminated.copy(),
                 core.truncated.copy(), info)
 
@@ -119,3 +128,13 @@ class UrbanFlowVectorEnv(VectorEnv):
             info[k] = v
             info[f"_{k}"] = mask
         return info
+
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """Sub-env 0's frame, (H, W, 3) uint8 (``rgb_array``); shows it and returns None
+        (``human``); None without a render mode."""
+        return None if self._renderer is None else self._renderer.render()
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Close the render window and figure, if any."""
+        if self._renderer is not None:
+            self._renderer.close()

@@ -70,18 +70,23 @@ def ensure_evaluation(run: RunInfo, result: str | os.PathLike[str] | None = None
     return write_result(res, run.path / "eval")["json"], True
 
 
+#: Episodes each checkpoint flies for the mu/sigma figure, which shows one of them (a success
+#: where there is one: ``uavflow.plots.training.pick_shown_episode``).
+MU_SIGMA_EPISODES = 8
+
+
 def _trace(run: RunInfo, checkpoint: Path, seed: int, label: str) -> Any:
     from uavflow.plots.training import PolicyTrace
 
-    res = evaluate_run(run.path, checkpoint, episodes=1, seed=seed, stochastic=True,
-                       num_envs=1)
+    res = evaluate_run(run.path, checkpoint, episodes=MU_SIGMA_EPISODES, seed=seed,
+                       stochastic=True, num_envs=1)
     traj = res.trajectories
     if "mean" not in traj:
         raise UavflowError(f"the policy of run {run.run_id} does not expose its action "
                            f"distribution")
-    n = int(traj["length"][0])
-    outcome = str(res.table["outcome"][0]).replace("_", " ")
-    return PolicyTrace(f"{label}: {outcome}", traj["mean"][0, :n], traj["std"][0, :n])
+    return PolicyTrace(label, traj["mean"], traj["std"],
+                       outcomes=[str(o) for o in res.table["outcome"]],
+                       lengths=[int(n) for n in traj["length"]])
 
 
 def _steps_of(path: Path) -> int | None:

@@ -12,7 +12,14 @@ from matplotlib.patches import Circle, Rectangle
 from uavflow.errors import UavflowError
 from uavflow.flow.dataset import FlowField
 from uavflow.io import atomic_path
-from uavflow.plots.style import FLOW_CMAP, OBSTACLE_COLOUR, plt, save_figure
+from uavflow.plots.style import (
+    BUILDING_COLOUR,
+    FLOW_CMAP,
+    OBSTACLE_COLOUR,
+    plt,
+    save_figure,
+    write_gif,
+)
 
 COMPONENTS = ("u", "v", "speed", "vorticity")
 
@@ -68,10 +75,10 @@ def draw_flow(
     im = ax.imshow(data, origin="lower", extent=(xmin - hx, xmax + hx, ymin - hy, ymax + hy),
                    cmap=FLOW_CMAP, vmin=lo, vmax=hi, interpolation="bilinear")
     for x0, x1, y0, y1 in flow.obstacles:
-        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=True, facecolor="0.85",
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=True, facecolor=BUILDING_COLOUR,
                                edgecolor=OBSTACLE_COLOUR, linewidth=1.8, zorder=3))
     for xc, yc, r in flow.circles:
-        ax.add_patch(Circle((xc, yc), r, facecolor="0.85", edgecolor=OBSTACLE_COLOUR,
+        ax.add_patch(Circle((xc, yc), r, facecolor=BUILDING_COLOUR, edgecolor=OBSTACLE_COLOUR,
                             linewidth=1.8, zorder=3))
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymin, ymax)
@@ -113,7 +120,8 @@ def render_flow_animation(
     flow: FlowField, path: str | os.PathLike[str], frames: range | None = None,
     component: str = "u", fps: int = 12,
 ) -> Path:
-    """Write a GIF (or MP4, when ffmpeg is available and the suffix is .mp4) over time."""
+    """Write a GIF (or MP4, when ffmpeg is available and the suffix is .mp4) over time; a
+    GIF's frames share one palette (:func:`~uavflow.plots.style.write_gif`)."""
     from matplotlib import animation
 
     path = Path(path)
@@ -121,13 +129,10 @@ def render_flow_animation(
     if len(frames) == 0:
         raise UavflowError("no frames to animate")
     suffix = path.suffix.lower()
-    if suffix == ".gif":
-        writer: Any = animation.PillowWriter(fps=fps)
-    elif suffix == ".mp4":
+    if suffix == ".mp4":
         if not animation.FFMpegWriter.isAvailable():
             raise UavflowError("MP4 needs ffmpeg on PATH; write a .gif instead")
-        writer = animation.FFMpegWriter(fps=fps)
-    else:
+    elif suffix != ".gif":
         raise UavflowError(f"animation must end in .gif or .mp4, got {path.name!r}")
     fig, ax = _figure(flow)
     try:
@@ -142,9 +147,21 @@ def render_flow_animation(
             title.set_text(f"{flow.attrs.get('title', 'flow')} — t = {t:.3f} h/U∞")
             return im, title
 
-        anim = animation.FuncAnimation(fig, update, frames=list(frames), blit=False)
-        with atomic_path(path, suffix=suffix) as tmp:
-            anim.save(str(tmp), writer=writer)
+        if suffix == ".gif":
+            fig.canvas.draw()
+            fig.set_layout_engine("none")  # freeze the layout: the frames only change data
+
+            def draw(i: int) -> np.ndarray:
+                update(frames[i])
+                fig.canvas.draw()
+                return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+
+            write_gif(path, draw, len(frames), fps, cmap=FLOW_CMAP,
+                      fixed=("white", "black", OBSTACLE_COLOUR, BUILDING_COLOUR))
+        else:
+            anim = animation.FuncAnimation(fig, update, frames=list(frames), blit=False)
+            with atomic_path(path, suffix=suffix) as tmp:
+                anim.save(str(tmp), writer=animation.FFMpegWriter(fps=fps))
     finally:
         plt.close(fig)
     return path

@@ -91,6 +91,8 @@ def _return_panel(ax: Any, metrics: Mapping[str, np.ndarray], colour: str, label
 
 
 def _rate_panel(ax: Any, metrics: Mapping[str, np.ndarray], colour: str, label: str) -> None:
+    """Rolling SR/CR of the training episodes (lines) and the evaluations' (markers), each
+    labelled on the artist it draws, so the legend shows them as plotted."""
     x = _episodes_axis(metrics)
     for key, ls, name in (("success", "-", "SR"), ("crash", "--", "CR")):
         col = metrics.get(f"rolling_{key}_rate")
@@ -100,27 +102,31 @@ def _rate_panel(ax: Any, metrics: Mapping[str, np.ndarray], colour: str, label: 
         if ev is not None and np.isfinite(ev).any():
             ok = np.isfinite(ev)
             ax.plot(x[ok], 100 * ev[ok], ls="none", marker="o" if key == "success" else "x",
-                    color=colour, ms=4)
+                    color=colour, ms=4, label=f"eval {name}")
+
+
+#: Legends of the learning curve sit right of their panels, off the data.
+_OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad": 0.0,
+            "fontsize": 8}
 
 
 def render_learning_curve(metrics: Mapping[str, np.ndarray], path: str | os.PathLike[str],
                           title: str = "", colour: str = "tab:red") -> Path:
-    """Episode return (raw, EMA and EMA +- std) and SR/CR against training episodes."""
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6.4), dpi=130, sharex=True,
+    """Episode return (raw, EMA and EMA +- std) and SR/CR against training episodes; the
+    legends are outside the axes, right of each panel, so they never hide a curve."""
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9.2, 6.4), dpi=130, sharex=True,
                                    layout="constrained", height_ratios=(3, 2))
     _return_panel(ax1, metrics, colour, f"EMA (α = {EMA_ALPHA})")
     ax1.plot([], [], color=colour, lw=0.6, alpha=0.4, label="mean per iteration")
     ax1.fill_between([], [], [], color=colour, alpha=0.2, label="EMA ± std")
     ax1.set_ylabel("episode return")
-    ax1.legend(loc="lower right", fontsize=8)
+    ax1.legend(**_OUTSIDE)
     ax1.grid(alpha=0.3)
     _rate_panel(ax2, metrics, colour, "train")
-    ax2.plot([], [], "o", color="0.3", ms=4, label="eval SR")
-    ax2.plot([], [], "x", color="0.3", ms=4, label="eval CR")
     ax2.set_ylim(-3, 103)
     ax2.set_ylabel("rate (%)")
     ax2.set_xlabel("training episodes")
-    ax2.legend(loc="center right", fontsize=8, ncol=2)
+    ax2.legend(**_OUTSIDE)
     ax2.grid(alpha=0.3)
     if title:
         ax1.set_title(title)
@@ -210,24 +216,58 @@ def _fmt_rate(r: Mapping[str, float]) -> str:
 
 @dataclass(frozen=True)
 class PolicyTrace:
-    """The per-step action mean and std (env units, (T, 2)) of one episode of a checkpoint."""
+    """Per-step action mean and std (env units) of a checkpoint: (T, 2) arrays for one
+    episode, or (E, T, 2) for E episodes with their ``outcomes`` and ``lengths`` (steps;
+    default: the finite rows), the same draws for every checkpoint compared (paired
+    evaluation), so that :func:`render_mu_sigma` can choose the episode it shows."""
 
     label: str
     mean: np.ndarray
     std: np.ndarray
+    outcomes: Sequence[str] = ()
+    lengths: Sequence[int] | None = None
+
+    def episode(self, e: int) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and std, (T_e, 2), of episode ``e`` (its steps only)."""
+        mean, std = np.asarray(self.mean), np.asarray(self.std)
+        if mean.ndim == 2:
+            return mean, std
+        n = (int(self.lengths[e]) if self.lengths is not None
+             else int(np.isfinite(mean[e]).all(axis=1).sum()))
+        return mean[e, :n], std[e, :n]
+
+
+def pick_shown_episode(early: Sequence[str], late: Sequence[str]) -> int:
+    """The episode of the mu/sigma figure: the first that both checkpoints fly to success,
+    else the first the late one does, else the first the early one does, else 0."""
+    n = min(len(early), len(late))
+    ok_early = np.asarray(early[:n], dtype=str) == "success"
+    ok_late = np.asarray(late[:n], dtype=str) == "success"
+    for ok in (ok_early & ok_late, ok_late, ok_early):
+        if ok.any():
+            return int(np.argmax(ok))
+    return 0
 
 
 def render_mu_sigma(early: PolicyTrace, late: PolicyTrace, path: str | os.PathLike[str],
                     title: str = "") -> Path:
     """Mean (top) and standard deviation (bottom) of each action at each step of an episode
-    of an early and a late checkpoint (the paper's mu/sigma figure: early blue, late green)."""
+    of an early and a late checkpoint (the paper's mu/sigma figure: early blue, late green).
+
+    With several episodes per trace it shows :func:`pick_shown_episode`'s and names it, with
+    each checkpoint's outcome, in the title."""
+    e = pick_shown_episode(early.outcomes, late.outcomes)
     fig, axes = plt.subplots(2, 2, figsize=(10, 5.6), dpi=130, sharex=True,
                              layout="constrained")
     for trace, colour in ((early, EARLY_COLOUR), (late, LATE_COLOUR)):
-        steps = np.arange(trace.mean.shape[0])
+        mean, std = trace.episode(e)
+        steps = np.arange(mean.shape[0])
+        label = trace.label
+        if len(trace.outcomes) > e:
+            label += f": {str(trace.outcomes[e]).replace('_', ' ')}"
         for j in range(2):
-            axes[0, j].plot(steps, trace.mean[:, j], color=colour, lw=1.6, label=trace.label)
-            axes[1, j].plot(steps, trace.std[:, j], color=colour, lw=1.6, label=trace.label)
+            axes[0, j].plot(steps, mean[:, j], color=colour, lw=1.6, label=label)
+            axes[1, j].plot(steps, std[:, j], color=colour, lw=1.6, label=label)
     for j, name in enumerate(ACTION_LABELS):
         axes[0, j].set_title(name)
         axes[0, j].set_ylabel("μ")
@@ -237,6 +277,10 @@ def render_mu_sigma(early: PolicyTrace, late: PolicyTrace, path: str | os.PathLi
         for i in range(2):
             axes[i, j].grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
+    if early.outcomes and late.outcomes:
+        shown = f"episode {e} — " + "; ".join(
+            f"{t.label}: {str(t.outcomes[e]).replace('_', ' ')}" for t in (early, late))
+        title = f"{title}\n{shown}" if title else shown
     if title:
         fig.suptitle(title)
     return save_figure(fig, path)

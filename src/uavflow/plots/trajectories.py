@@ -18,9 +18,15 @@ from matplotlib.patches import Circle
 
 from uavflow.errors import UavflowError
 from uavflow.flow.dataset import FlowField
-from uavflow.io import atomic_path
 from uavflow.plots.flow import colour_limits, draw_flow, field_values
-from uavflow.plots.style import plt, save_figure
+from uavflow.plots.style import (
+    BUILDING_COLOUR,
+    FLOW_CMAP,
+    OBSTACLE_COLOUR,
+    plt,
+    save_figure,
+    write_gif,
+)
 
 #: Line colours by outcome: they must stand out on the red-blue velocity map.
 OUTCOME_COLOURS = {"success": "#00b050", "crash": "black", "out_of_bounds": "#ff8c00",
@@ -152,9 +158,8 @@ def render_episode_animation(flow: FlowField, traj: Mapping[str, np.ndarray], ep
                              time_mode: str = "wrap", target_radius: float | None = None,
                              title: str | None = None, dpi: int = 80) -> Path:
     """A GIF of one episode over the evolving streamwise velocity: the flight so far, the
-    UAV with its heading, the start and the target; one frame per step."""
-    from PIL import Image
-
+    UAV with its heading, the start and the target; one frame per step, every frame on one
+    palette (:func:`~uavflow.plots.style.write_gif`) holding the markers' colours exactly."""
     path = Path(path)
     if path.suffix.lower() != ".gif":
         raise UavflowError(f"the animation is a GIF: the file must end in .gif, got "
@@ -183,8 +188,8 @@ def render_episode_animation(flow: FlowField, traj: Mapping[str, np.ndarray], ep
         label = title or f"episode {episode} ({OUTCOME_LABELS[outcome]})"
         fig.canvas.draw()
         fig.set_layout_engine("none")  # freeze the layout: the frames only change data
-        images = []
-        for i in range(p.shape[0]):  # one render per frame, straight from the canvas
+
+        def draw(i: int) -> np.ndarray:  # one render per frame, straight from the canvas
             im.set_data(field_values(flow, frames[i], "u"))
             trail.set_data(p[: i + 1, 0], p[: i + 1, 1])
             uav.set_data([p[i, 0]], [p[i, 1]])
@@ -192,10 +197,11 @@ def render_episode_animation(flow: FlowField, traj: Mapping[str, np.ndarray], ep
             arrow.set_UVC([np.cos(heading[i])], [np.sin(heading[i])])
             head.set_text(f"{label} — step {i}, t = {times[i]:.2f} h/U∞")
             fig.canvas.draw()
-            images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))
+            return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+
+        fixed = (TARGET_STYLE["mfc"], "black", "white", OUTCOME_COLOURS[outcome],
+                 OBSTACLE_COLOUR, BUILDING_COLOUR)
+        write_gif(path, draw, p.shape[0], fps, cmap=FLOW_CMAP, fixed=fixed)
     finally:
         plt.close(fig)
-    with atomic_path(path, suffix=".gif") as tmp:
-        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
-                       duration=int(round(1000 / fps)), loop=0)
     return path
