@@ -78,7 +78,7 @@ class SB3Pilot:
 
 
 class Ours:
-    def __init__(self, algo: str, flow: Any, seed: int) -> None:
+    def __init__(self, algo: str, flow: Any, seed: int, env_config: Any) -> None:
         import gymnasium as gym
 
         from uavflow.agents import agent_preset, make_agent
@@ -87,7 +87,7 @@ class Ours:
         self.config = agent_preset(algo, "default")
         env = gym.make_vec(ENV_ID, num_envs=self.config.num_envs,
                            vectorization_mode="vector_entry_point", flow=flow,
-                           config="default")
+                           config=env_config)
         self.agent = make_agent(self.config, env, seed)
 
     @property
@@ -110,7 +110,7 @@ class Ours:
 class Theirs:
     """The SB3 / sb3-contrib counterpart of our agent ``algo`` with its default preset."""
 
-    def __init__(self, algo: str, flow: Any, seed: int) -> None:
+    def __init__(self, algo: str, flow: Any, seed: int, env_config: Any) -> None:
         import gymnasium as gym
         from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -120,7 +120,7 @@ class Theirs:
         self.name = PAIRS[algo]
 
         def make() -> gym.Env:
-            env = gym.make(ENV_ID, flow=flow, config="default")  # one open record for all
+            env = gym.make(ENV_ID, flow=flow, config=env_config)  # one open record for all
             return gym.wrappers.TransformReward(env, lambda r: r * c.reward_scale)
 
         self.vecnorm = VecNormalize(DummyVecEnv([make] * c.num_envs), norm_obs=c.obs_norm,
@@ -192,15 +192,18 @@ def evaluate(side: Any, env: Any, episodes: int, seed: int) -> dict[str, float]:
 
 
 def run_pair(algo: str, steps: int, eval_every: int, seed: int) -> dict[str, Any]:
-    from uavflow.envs import UrbanFlowVectorEnv
+    from uavflow.envs import EnvConfig, UrbanFlowVectorEnv
     from uavflow.flow.builtin import default_flow_path
     from uavflow.flow.dataset import open_flow
 
     train = open_flow(default_flow_path("train"))
     heldout = open_flow(default_flow_path("heldout"))
-    eval_env = UrbanFlowVectorEnv(EVAL_EPISODES, heldout, "default")
-    final_env = UrbanFlowVectorEnv(100, heldout, "default")
-    sides = [Ours(algo, train, seed), Theirs(algo, train, seed)]
+    # The speed cap fixed from the training record for both sides and every evaluation, as
+    # `uavflow train` freezes it.
+    env_config = EnvConfig.preset("default", flow_speed=train.v_ref)
+    eval_env = UrbanFlowVectorEnv(EVAL_EPISODES, heldout, env_config)
+    final_env = UrbanFlowVectorEnv(100, heldout, env_config)
+    sides = [Ours(algo, train, seed, env_config), Theirs(algo, train, seed, env_config)]
     record = [{"name": s.name, "curve": [], "train_s": 0.0, "reached_s": None,
                "reached_steps": None} for s in sides]
     target = 0
