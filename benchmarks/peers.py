@@ -22,8 +22,9 @@ reward; SB3 does not reset every sub-env at the start of an update, as ours does
 
 The two sides of a pair train round-robin, one evaluation interval at a time, so load drift
 on the shared machine hits both alike. Wall time counts training only (evaluations are
-excluded on both sides). Runs in parts (``--pairs``, ``--steps``); each part writes
-``benchmarks/results/peers/<pair>.json`` and the table ``peers.md`` is rebuilt from all parts::
+excluded on both sides). Runs in parts (``--pairs``, ``--steps``, ``--seed``); each part
+writes ``benchmarks/results/peers/<pair>-s<seed>.json`` and the table ``peers.md`` is rebuilt
+from all parts::
 
     .venv/bin/python benchmarks/peers.py --pairs ppo-lstm --steps 1000000
     .venv/bin/python benchmarks/peers.py --pairs ppo td3 --steps 200000
@@ -256,7 +257,8 @@ def write_table(parts: list[dict[str, Any]], out: Path) -> str:
         "the protocol. SR/CR: final policy, 1000 held-out episodes (Wilson 95%); time to "
         f"{100 * TARGET_SR:.0f}%: training wall time (evaluations excluded) until a "
         f"{EVAL_EPISODES}-episode held-out evaluation first reached it. Hyperparameters: our "
-        "`default` presets on both sides (per side in `benchmarks/results/peers/<pair>.json`); "
+        "`default` presets on both sides (per side in "
+        "`benchmarks/results/peers/<pair>-s<seed>.json`); "
         "the architectural differences SB3 cannot express are listed in the script.", "",
         "| pair | side | env steps | steps/s | time to 95% SR | final SR % | final CR % |",
         "|---|---|---:|---:|---|---|---|",
@@ -325,9 +327,11 @@ def main() -> None:
             part = run_pair(algo, args.steps, every, args.seed)
             part["command"] = " ".join([".venv/bin/python", *sys.argv[:1], "--pairs", algo,
                                         "--steps", str(args.steps), "--seed", str(args.seed)])
-            atomic_write_json(args.parts / f"{algo}.json", part)
-    parts = [json.loads((args.parts / f"{a}.json").read_text()) for a in PAIRS
-             if (args.parts / f"{a}.json").is_file()]
+            atomic_write_json(args.parts / f"{algo}-s{args.seed}.json", part)
+    # One part per (pair, seed), in pair order, then by seed.
+    found = [json.loads(f.read_text()) for f in args.parts.glob("*-s*.json")]
+    parts = sorted((p for p in found if p["algo"] in PAIRS),
+                   key=lambda p: (list(PAIRS).index(p["algo"]), p["seed"]))
     print(write_table(parts, args.out))
 
 
