@@ -21,6 +21,7 @@ from uavflow.cli import train as _train  # noqa: E402,F401  isort: skip
 from uavflow.cli import ingest as _ingest  # noqa: E402,F401  isort: skip
 from uavflow.cli import evaluate as _evaluate  # noqa: E402,F401  isort: skip
 from uavflow.cli import validate as _validate  # noqa: E402,F401  isort: skip
+from uavflow.cli import sweep as _sweep  # noqa: E402,F401  isort: skip
 
 
 def _error(message: str) -> None:

@@ -1,0 +1,21 @@
+# The paper's table (benchmarks/results/paper_table.md) as one sweep: PPO+LSTM, PPO and TD3
+# with their default presets on the built-in flow, seeds 0, 1 and 2.
+#   uavflow sweep run examples/sweeps/paper_table.yaml      # 9 trials, hours on 2 cores
+#   uavflow sweep report paper_table                         # the table, its JSON, the curves
+# Budgets as benchmarks/paper_table.py: 8M env steps for the PPO agents, 250k for TD3;
+# evaluation and checkpoint cadence as uavflow train's defaults.
+name: paper_table
+algos: [ppo-lstm, ppo, td3]
+seeds: [0, 1, 2]
+flows: [builtin]
+steps:
+  ppo-lstm: 8000000
+  ppo: 8000000
+  td3: 250000
+training:
+  eval_every: 5
+  eval_episodes: 100
+  checkpoint_every: 10
+resources:
+  cpus: 1
+  torch_threads: 1

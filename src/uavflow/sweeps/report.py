@@ -1,0 +1,448 @@
+"""The table a paper prints, generated from run directories: ``uavflow sweep report``.
+
+The one home of the results-table logic (``benchmarks/paper_table.py`` calls it too). For
+every run: its checkpoint is chosen by :func:`uavflow.evaluate.select_checkpoint` on
+validation episodes (seed 2000003), then that checkpoint and ``best`` are tested on the
+disjoint test episodes (default 1000 on the run's held-out record, seed 0, 100 sub-envs,
+mean actions), the baselines (straight, planner) fly the same episodes, and per cell (algo,
+overrides) the seeds' test episodes are pooled into one rate with its Wilson 95% interval,
+beside the per-seed rates. Every evaluation is cached in the run's ``eval/`` folder (made
+again when the run moved on since), so a report over finished runs is quick to remake.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from uavflow.errors import UavflowError
+from uavflow.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+
+ALGOS = ("ppo-lstm", "ppo", "td3")
+LABELS = {"ppo-lstm": "PPO+LSTM", "ppo": "PPO", "td3": "TD3"}
+#: The paper's table (Tonti, Rabault, Vinuesa): (SR %, CR %) per agent.
+PAPER = {"ppo-lstm": (98.7, 0.1), "ppo": (75.6, 18.6), "td3": (77.4, 14.5)}
+TEST_EPISODES, TEST_SEED, TEST_ENVS = 1000, 0, 100
+#: ``uavflow select``: the top 16 checkpoints by training-time score (and last), each
+#: re-flown on 500 validation episodes, never on the test episodes.
+SELECT_CANDIDATES, SELECT_EPISODES = 16, 500
+BASELINE_NAMES = ("straight", "planner")
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class EvalPlan:
+    """How runs are judged: test episodes, and how their checkpoint is chosen."""
+
+    episodes: int = TEST_EPISODES
+    seed: int = TEST_SEED
+    num_envs: int = TEST_ENVS
+    candidates: int = SELECT_CANDIDATES
+    select_episodes: int = SELECT_EPISODES
+    prefix: str = "test"  # name of the cached results in eval/: <prefix>-<ckpt>-n<N>-s<seed>
+
+
+def _say(progress: Progress | None, text: str) -> None:
+    if progress is not None:
+        progress(text)
+
+
+# -- per run ----------------------------------------------------------------------------------
+def held_out_test(run_dir: Path, checkpoint: str, plan: EvalPlan) -> dict[str, Any]:
+    """The run's test of ``checkpoint`` (computed once, again when the checkpoint is newer)."""
+    from uavflow.evaluate import evaluate_run, load_result, write_result
+
+    name = f"{plan.prefix}-{checkpoint}-n{plan.episodes}-s{plan.seed}"
+    path = run_dir / "eval" / f"{name}.json"
+    ckpt = run_dir / "checkpoints" / f"{checkpoint}.pt"
+    if not path.is_file() or path.stat().st_mtime_ns < ckpt.stat().st_mtime_ns:  # resumed
+        result = evaluate_run(run_dir, checkpoint, episodes=plan.episodes, seed=plan.seed,
+                              num_envs=plan.num_envs)
+        write_result(result, run_dir / "eval", name)
+    return load_result(path)
+
+
+def ensure_selected(run_dir: Path, plan: EvalPlan, progress: Progress | None = None) -> bool:
+    """``checkpoints/selected.pt`` chosen on validation episodes (``uavflow select``), made
+    again when the run has moved on since; False when there is nothing to select from."""
+    from uavflow.evaluate import select_checkpoint
+
+    sel, last = run_dir / "checkpoints" / "selected.pt", run_dir / "checkpoints" / "last.pt"
+    if sel.is_file() and sel.with_suffix(".json").is_file() and (
+            not last.is_file() or sel.stat().st_mtime_ns >= last.stat().st_mtime_ns):
+        doc = json.loads(sel.with_suffix(".json").read_text())
+        if doc.get("episodes") == plan.select_episodes:
+            return True
+    try:
+        select_checkpoint(run_dir, plan.candidates, plan.select_episodes,
+                          num_envs=plan.num_envs)
+    except UavflowError as exc:
+        _say(progress, f"{run_dir}: no selection ({exc})")
+        return False
+    return True
+
+
+def _commit(run_dir: Path) -> str:
+    facts = run_dir / "facts.json"
+    try:
+        commit = json.loads(facts.read_text()).get("git_commit") or "?"
+    except (OSError, json.JSONDecodeError):
+        return "?"
+    return commit[:7] + ("+dirty" if commit.endswith("+dirty") else "")
+
+
+def run_row(run_dir: Path, plan: EvalPlan, progress: Progress | None = None) -> dict[str, Any]:
+    """A run's line of the table: its tests (``selected`` once finished, and ``best``)."""
+    import csv
+
+    config = json.loads((run_dir / "config.json").read_text())
+    with open(run_dir / "timing.csv", newline="") as fh:
+        timing = list(csv.DictReader(fh))
+    steps = int(timing[-1]["env_steps"]) if timing else 0
+    partial = steps < config["training"]["total_steps"]
+    has_best = (run_dir / "checkpoints" / "best.pt").is_file()
+    _say(progress, f"testing {run_dir.name}")
+    tests = {"best": held_out_test(run_dir, "best" if has_best else "last", plan)}
+    if not partial and ensure_selected(run_dir, plan, progress):
+        tests["selected"] = held_out_test(run_dir, "selected", plan)
+        tests["selected"]["chosen"] = json.loads(
+            (run_dir / "checkpoints" / "selected.json").read_text())["selected"]
+    head = tests.get("selected", tests["best"])
+    return {"run": run_dir, "algo": config["algo"], "seed": config["seed"], "steps": steps,
+            "total_steps": config["training"]["total_steps"], "partial": partial,
+            "train_s": sum(float(r["seconds"]) for r in timing),
+            "checkpoint": head["pilot"]["checkpoint"], "flow": head["flow"]["sha256"],
+            "success": head["summary"]["rates"]["success"],
+            "crash": head["summary"]["rates"]["crash"],
+            "return": head["summary"]["return"]["mean"], "tests": tests,
+            "commit": _commit(run_dir)}
+
+
+def trained(run_dir: Path) -> bool:
+    """A run directory with at least one completed iteration."""
+    return (run_dir / "config.json").is_file() and (run_dir / "checkpoints" / "last.pt"
+                                                    ).is_file() and (run_dir / "timing.csv"
+                                                                     ).is_file()
+
+
+# -- baselines --------------------------------------------------------------------------------
+def _env_key(run_dir: Path) -> tuple[str, str]:
+    """(eval flow sha256, eval env config): the runs whose test episodes are the same."""
+    config = json.loads((run_dir / "config.json").read_text())
+    return config["eval_flow"]["sha256"], json.dumps(config["eval_env"], sort_keys=True)
+
+
+def baseline_results(runs: list[Path], out_dir: Path, plan: EvalPlan,
+                   progress: Progress | None = None) -> list[dict[str, Any]]:
+    """Straight and planner on the test episodes of every distinct (eval record, eval env)
+    among ``runs`` (one group for a sweep on one flow), cached in ``out_dir``."""
+    from uavflow.evaluate import evaluate_baseline, load_result, write_result
+
+    groups: dict[tuple[str, str], Path] = {}
+    for r in runs:
+        groups.setdefault(_env_key(r), r)
+    out = []
+    for key, first in groups.items():
+        tag = "" if len(groups) == 1 else "-" + hashlib.sha256(
+            "|".join(key).encode()).hexdigest()[:8]
+        for name in BASELINE_NAMES:
+            path = out_dir / f"{name}-n{plan.episodes}-s{plan.seed}{tag}.json"
+            doc = load_result(path) if path.is_file() else None
+            if doc is None or not _same_episodes(doc, key, plan):
+                _say(progress, f"flying the {name} baseline")
+                write_result(evaluate_baseline(name, episodes=plan.episodes, seed=plan.seed,
+                                               num_envs=plan.num_envs, run_dir=first),
+                             out_dir, path.stem)
+                doc = load_result(path)
+            out.append({"name": name, "group": tag.lstrip("-") or None, "doc": doc,
+                        "runs": [str(r) for r in runs if _env_key(r) == key]})
+    return out
+
+
+def _same_episodes(doc: dict[str, Any], key: tuple[str, str], plan: EvalPlan) -> bool:
+    return (doc.get("flow", {}).get("sha256") == key[0]
+            and json.dumps(doc.get("env"), sort_keys=True) == key[1]
+            and (doc.get("episodes"), doc.get("seed"), doc.get("num_envs"))
+            == (plan.episodes, plan.seed, plan.num_envs))
+
+
+# -- pooling and the markdown ---------------------------------------------------------------------
+def pct(r: dict[str, Any]) -> str:
+    return f"{100 * r['rate']:.1f} [{100 * r['low']:.1f}, {100 * r['high']:.1f}]"
+
+
+def pooled(rows: list[dict[str, Any]], key: str) -> dict[str, Any]:
+    """All seeds' episodes as one sample: its rate (= the mean over seeds, equal n) and its
+    Wilson interval (episode noise only; the seed spread is shown separately)."""
+    from uavflow.evaluate import wilson_interval
+
+    k, n = sum(r[key]["k"] for r in rows), sum(r[key]["n"] for r in rows)
+    low, high = wilson_interval(k, n)
+    return {"k": k, "n": n, "rate": k / n, "low": low, "high": high}
+
+
+@dataclass
+class Cell:
+    """One line of the main table: the runs of one (algo, overrides[, flow]) over seeds."""
+
+    label: str
+    algo: str
+    rows: list[dict[str, Any]]
+    overrides: dict[str, Any] = field(default_factory=dict)
+    flow: str | None = None
+    trials: list[str] = field(default_factory=list)
+
+
+def git_commit() -> str:
+    """The checkout's commit (``+dirty`` when code, not results or figures, changed)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ".", ":!benchmarks/results", ":!docs/figures"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+        return out + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def machine() -> str:
+    return (f"{platform.node()}, {os.cpu_count()} CPUs, "
+            f"{platform.processor() or platform.machine()}")
+
+
+def main_table(cells: list[Cell], baselines: list[dict[str, Any]]) -> list[str]:
+    """The "mean over seeds" table: pooled SR/CR, the paper's, and the per-seed rates."""
+    lines = [
+        "| agent | seeds | env steps / seed | SR % (ours) | CR % (ours) | SR % (paper) "
+        "| CR % (paper) | SR per seed (0 / 1 / ...) | CR per seed |",
+        "|---|---:|---:|---|---|---:|---:|---|---|",
+    ]
+    for cell in cells:
+        paper = PAPER.get(cell.algo, ("-", "-"))
+        mine = sorted(cell.rows, key=lambda r: r["seed"])
+        if not mine:
+            lines.append(f"| {cell.label} | 0 | - | not run | not run | {paper[0]} | "
+                         f"{paper[1]} | | |")
+            continue
+        steps = sorted({r["steps"] for r in mine})
+        sr, cr = pooled(mine, "success"), pooled(mine, "crash")
+        per_seed = {key: " / ".join(f"{100 * r[key]['rate']:.1f}" for r in mine)
+                    for key in ("success", "crash")}
+        lines.append(
+            f"| {cell.label} | {len(mine)} | {', '.join(f'{s:,}' for s in steps)} | {pct(sr)} "
+            f"| {pct(cr)} | {paper[0]} | {paper[1]} | "
+            f"{per_seed['success']} | {per_seed['crash']} |")
+    for b in baselines:
+        rates = b["doc"]["summary"]["rates"]
+        group = f" ({b['group']})" if b["group"] else ""
+        lines.append(f"| baseline: {b['name']}{group} | - | - | {pct(rates['success'])} | "
+                     f"{pct(rates['crash'])} | - | - | | |")
+    return lines
+
+
+def runs_table(cells: list[Cell]) -> list[str]:
+    """Every run: each test (selected and best), steps, time, and the commit it trained at."""
+    lines = ["| agent | seed | env steps | train time (s) | checkpoint | SR % | CR % "
+             "| mean return | run | trained at |", "|---|---:|---:|---:|---|---|---|---:|---|---|"]
+    for cell in cells:
+        for r in sorted(cell.rows, key=lambda r: r["seed"]):
+            partial = " (partial: still training or stopped)" if r["partial"] else ""
+            for name, doc in r["tests"].items():
+                rates = doc["summary"]["rates"]
+                which = (f"selected = `{doc['chosen']}`" if name == "selected"
+                         else doc["pilot"]["checkpoint"])
+                lines.append(f"| {cell.label} | {r['seed']} | {r['steps']:,}{partial} "
+                             f"| {r['train_s']:.0f} | {which} | {pct(rates['success'])} "
+                             f"| {pct(rates['crash'])} | {doc['summary']['return']['mean']:.2f} "
+                             f"| `{r['run']}` | `{r['commit']}` |")
+    return lines
+
+
+def method_text(plan: EvalPlan, what: str) -> str:
+    return (
+        f"Test: {plan.episodes} episodes on {what}, eval seed {plan.seed}, {plan.num_envs} "
+        "sub-envs, deterministic (mean) actions. All policies and baselines fly the same test "
+        "episodes. Intervals: Wilson 95%. Checkpoint: `selected` (`uavflow select`: the "
+        f"{plan.candidates} checkpoints with the best 100-episode training-time scores, eval "
+        f"seed 1000003, plus `last`, re-flown on {plan.select_episodes} validation episodes, "
+        "seed 2000003; the winner is tested). Three disjoint episode sets, so the choice never "
+        "sees the test. `best` (the top training-time score alone) is shown beside it per run: "
+        "on a plateau the maximum of ~300 noisy 100-episode scores is mostly luck.")
+
+
+def markdown(title: str, plan: EvalPlan, cells: list[Cell], baselines: list[dict[str, Any]],
+             figure: Path | None, commands: list[str], what: str) -> str:
+    """The whole report as markdown (the layout of ``benchmarks/results/paper_table.md``)."""
+    rows = [r for c in cells for r in c.rows]
+    lines = [
+        f"# {title}", "",
+        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC; commit `{git_commit()}`; machine: {machine()}"
+        " (shared by several users, so times are noisy).", "",
+        method_text(plan, what), "",
+        "## Mean over seeds", "",
+        *main_table(cells, baselines),
+        "", "Mean over seeds = the pooled rate of all seeds' episodes (equal episode "
+        "counts); its interval counts episode noise only.", "",
+        "## Runs", "", *runs_table(cells),
+    ]
+    if len({r["flow"] for r in rows}) > 1:
+        lines += ["", "**Warning:** the runs were evaluated on different flow records."]
+    if figure is not None:
+        lines += ["", f"Learning curves (uavflow compare): ![learning curves]({figure.name})"]
+    lines += ["", "## Commands", "", "```", *commands, "```", ""]
+    return "\n".join(lines)
+
+
+def curves(runs: list[Path], work_dir: Path, figure: Path, plan: EvalPlan) -> Path:
+    """The overlaid learning curves of ``runs`` (``uavflow compare``), copied to ``figure``."""
+    from uavflow.evaluate import compare_runs
+
+    (fig, _csv), _ = compare_runs(runs, work_dir, episodes=plan.episodes, seed=plan.seed)
+    atomic_write_bytes(figure, Path(fig.path).read_bytes())
+    return figure
+
+
+def commands_of(runs: list[Path], extra: list[str]) -> list[str]:
+    """Every command that trained the runs (from their facts.json), then ``extra``."""
+    found = set()
+    for r in runs:
+        try:
+            sessions = json.loads((r / "facts.json").read_text())["sessions"]
+        except (OSError, json.JSONDecodeError, KeyError):
+            continue
+        found.update(" ".join(s["argv"]) for s in sessions)
+    return sorted(found) + extra
+
+
+def _json_rate(r: dict[str, Any]) -> dict[str, Any]:
+    return {k: r[k] for k in ("k", "n", "rate", "low", "high")}
+
+
+def row_json(r: dict[str, Any]) -> dict[str, Any]:
+    return {"run": str(r["run"]), "seed": r["seed"], "steps": r["steps"],
+            "partial": r["partial"], "train_s": r["train_s"], "commit": r["commit"],
+            "checkpoint": r["checkpoint"], "success": _json_rate(r["success"]),
+            "crash": _json_rate(r["crash"]), "return": r["return"],
+            "tests": {name: {"checkpoint": d["pilot"]["checkpoint"],
+                             "chosen": d.get("chosen"),
+                             "success": _json_rate(d["summary"]["rates"]["success"]),
+                             "crash": _json_rate(d["summary"]["rates"]["crash"]),
+                             "return": d["summary"]["return"]["mean"]}
+                      for name, d in r["tests"].items()}}
+
+
+def cells_json(cells: list[Cell], baselines: list[dict[str, Any]]) -> dict[str, Any]:
+    out = []
+    for c in cells:
+        rows = sorted(c.rows, key=lambda r: r["seed"])
+        entry: dict[str, Any] = {"label": c.label, "algo": c.algo, "overrides": c.overrides,
+                                 "flow": c.flow, "trials": c.trials,
+                                 "paper": dict(zip(("success", "crash"), PAPER[c.algo],
+                                                   strict=True)) if c.algo in PAPER else None,
+                                 "runs": [row_json(r) for r in rows]}
+        if rows:
+            entry.update(seeds=[r["seed"] for r in rows],
+                         success=pooled(rows, "success"), crash=pooled(rows, "crash"),
+                         per_seed={"success": [r["success"]["rate"] for r in rows],
+                                   "crash": [r["crash"]["rate"] for r in rows]})
+        out.append(entry)
+    return {"cells": out,
+            "baselines": [{"name": b["name"], "group": b["group"], "runs": b["runs"],
+                           "success": _json_rate(b["doc"]["summary"]["rates"]["success"]),
+                           "crash": _json_rate(b["doc"]["summary"]["rates"]["crash"]),
+                           "result": b["doc"]["name"]} for b in baselines]}
+
+
+# -- a sweep's report -------------------------------------------------------------------------
+@dataclass
+class SweepReport:
+    """A written report: its JSON document, markdown, the main table, and the files."""
+
+    document: dict[str, Any]
+    markdown: str
+    markdown_table: str
+    files: list[Path]
+
+
+def find_sweep(sweep: str | Path, sweeps_dir: str | Path = "sweeps") -> Path:
+    """A sweep folder given as a path, or by name under ``sweeps_dir``."""
+    from uavflow.sweeps.spec import SWEEP_FILE
+
+    for candidate in (Path(sweep), Path(sweeps_dir) / str(sweep)):
+        if (candidate / SWEEP_FILE).is_file():
+            return candidate.resolve()
+    raise UavflowError(f"{sweep} is not a sweep (no {SWEEP_FILE} there, nor in "
+                       f"{Path(sweeps_dir) / str(sweep)}); run uavflow sweep run SPEC first")
+
+
+def _cell_label(algo: str, overrides: dict[str, Any], flow: str, many_flows: bool) -> str:
+    from uavflow.sweeps.spec import _short_keys, format_value
+
+    short = _short_keys(list(overrides))
+    parts = [f"{short[k]}={format_value(v)}" for k, v in overrides.items()]
+    if many_flows:
+        parts.append(f"flow={flow}")
+    return LABELS.get(algo, algo) + (f" ({', '.join(parts)})" if parts else "")
+
+
+def sweep_report(sweep_dir: str | Path, episodes: int = TEST_EPISODES,
+                 select_episodes: int = SELECT_EPISODES, candidates: int = SELECT_CANDIDATES,
+                 figure: bool = True, progress: Progress | None = None) -> SweepReport:
+    """Select, test and tabulate every trained trial of a sweep; write
+    ``report/report.md``, ``report/report.json`` and ``report/curves.png``."""
+    from uavflow.sweeps.spec import read_sweep_file
+
+    folder = Path(sweep_dir)
+    doc = read_sweep_file(folder)
+    if doc is None:
+        raise UavflowError(f"{folder} is not a sweep (no sweep.json)")
+    plan = EvalPlan(episodes=episodes, candidates=candidates, select_episodes=select_episodes)
+    out = folder / "report"
+    many_flows = len(doc["flows"]) > 1
+    cells: dict[tuple[str, str, str], Cell] = {}
+    runs: list[Path] = []
+    for t in doc["trials"]:
+        key = (t["algo"], json.dumps(t["overrides"], sort_keys=True), t["flow"])
+        cell = cells.setdefault(key, Cell(_cell_label(t["algo"], t["overrides"], t["flow"],
+                                                      many_flows), t["algo"], [],
+                                          t["overrides"], t["flow"]))
+        cell.trials.append(t["id"])
+        run_dir = folder / t["id"]
+        if trained(run_dir):
+            cell.rows.append(run_row(run_dir, plan, progress))
+            runs.append(run_dir)
+    if not runs:
+        raise UavflowError(f"sweep {doc['name']} has no trained trial yet; run uavflow sweep "
+                           f"run first")
+    baselines = baseline_results(runs, out / "baselines", plan, progress)
+    fig = curves(runs, out / "compare", out / "curves.png", plan) if figure else None
+    commands = commands_of(runs, [" ".join(["uavflow", *sys.argv[1:]])])
+    what = "each run's held-out (evaluation) flow record"
+    text = markdown(f"Sweep {doc['name']}", plan, list(cells.values()), baselines, fig,
+                    commands, what)
+    document = {
+        "sweep": doc["name"], "sweep_dir": str(folder),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "commit": git_commit(),
+        "test": {"episodes": plan.episodes, "seed": plan.seed, "num_envs": plan.num_envs},
+        "selection": {"candidates": plan.candidates, "episodes": plan.select_episodes,
+                      "seed": 2_000_003},
+        **cells_json(list(cells.values()), baselines),
+        "files": {"markdown": str(out / "report.md"), "json": str(out / "report.json"),
+                  "figure": str(fig) if fig else None},
+    }
+    atomic_write_text(out / "report.md", text)
+    atomic_write_json(out / "report.json", document)
+    table = "\n".join(main_table(list(cells.values()), baselines))
+    files = [out / "report.md", out / "report.json", *([fig] if fig else [])]
+    return SweepReport(document, text, table, files)

@@ -1,0 +1,620 @@
+"""``uavflow sweep`` and ``uavflow tune``: the specs, trial ids, refusals, and real runs on
+Ray (embedded, and a two-node cluster on loopback that loses a node).
+
+The Ray tests skip where Ray is not installed, and fail when ``CI`` is set (CI installs it).
+Every Ray process of these tests talks to loopback addresses only. The two longest (the
+cluster with a node killed, and a search) are marked ``slow``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.cli_helpers import run_cli
+from tests.tiny_run import flow_file as make_flow_file
+from uavflow.errors import ConfigError
+from uavflow.sweeps import parse_spec, plan_sweep, run_sweep
+from uavflow.sweeps.spec import (
+    SWEEP_FILE,
+    check_unchanged,
+    expand_trials,
+    format_value,
+)
+
+UAVFLOW = Path(sys.executable).parent / "uavflow"
+TINY_AGENT = {"agent.num_envs": 8, "agent.rollout_steps": 40, "agent.minibatch_size": 160}
+TINY_TRAINING = {"eval_every": 1, "eval_episodes": 8, "eval_envs": 8, "checkpoint_every": 1}
+ITERATION = 320  # env steps per iteration of TINY_AGENT
+
+
+def need_ray() -> None:
+    """Skip without Ray, except in CI, where its absence is a failure."""
+    if importlib.util.find_spec("ray") is None:
+        msg = "Ray is not installed (pip install -e '.[dev]' installs ray[tune])"
+        if os.environ.get("CI"):
+            pytest.fail(msg)
+        pytest.skip(msg)
+
+
+def clean_env() -> dict[str, str]:
+    """This process's environment without Ray's and Tune's settings."""
+    return {k: v for k, v in os.environ.items() if not k.startswith(("RAY_", "TUNE_"))}
+
+
+def uavflow(*args: object, timeout: float = 240, cwd: Path | None = None
+            ) -> subprocess.CompletedProcess[str]:
+    """The installed console script, in a subprocess."""
+    return subprocess.run([str(UAVFLOW), *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=cwd, env=clean_env())
+
+
+@pytest.fixture(scope="module")
+def flow(tmp_path_factory) -> Path:
+    return make_flow_file(tmp_path_factory.mktemp("sweep-flow"))
+
+
+def spec_dict(flow: Path, **changes) -> dict:
+    spec = {"name": "tiny", "algos": ["ppo"], "seeds": [0, 1],
+            "flows": [{"name": "synth", "train": str(flow)}], "steps": 3 * ITERATION,
+            "overrides": dict(TINY_AGENT), "training": dict(TINY_TRAINING),
+            "resources": {"cpus": 1, "torch_threads": 1}}
+    spec.update(changes)
+    return spec
+
+
+def write_spec(path: Path, spec: dict) -> Path:
+    """As YAML (JSON is a subset of YAML, so any .yaml reader takes it)."""
+    path.write_text(json.dumps(spec, indent=1))
+    return path
+
+
+# -- the spec and the trials ------------------------------------------------------------------
+def test_grid_expands_to_readable_deterministic_ids(flow):
+    spec = parse_spec(spec_dict(flow, algos=["ppo-lstm", "ppo"], seeds=[0, 2], grid={
+        "env.sensors.motion": [False, True], "agent.lr": [1e-4, 3e-4]},
+        steps={"ppo-lstm": 640, "ppo": 960}))
+    trials = expand_trials(spec, ["synth"])
+    assert len(trials) == 2 * 2 * 2 * 2
+    ids = [t.id for t in trials]
+    assert ids[:3] == ["ppo-lstm-motion=false-lr=0.0001-s0", "ppo-lstm-motion=false-lr=0.0001-s2",
+                       "ppo-lstm-motion=false-lr=0.0003-s0"]
+    assert ids[-1] == "ppo-motion=true-lr=0.0003-s2"
+    assert ids == [t.id for t in expand_trials(spec, ["synth"])]
+    t = trials[-1]
+    assert t.run_spec["env"] == {"sensors": {"motion": True}}
+    assert t.run_spec["agent"] == {"num_envs": 8, "rollout_steps": 40, "minibatch_size": 160,
+                                   "lr": 3e-4}
+    assert t.run_spec["training"]["total_steps"] == 960 and t.run_spec["seed"] == 2
+    assert trials[0].run_spec["training"]["total_steps"] == 640
+    two_flows = expand_trials(spec, ["a", "b"])
+    assert two_flows[0].id == "ppo-lstm-motion=false-lr=0.0001-flow=a-s0"
+    assert len({t.cell for t in trials}) == len(trials) // 2  # seeds share a cell
+
+
+def test_shared_key_names_are_spelt_out_and_values_made_safe(flow):
+    spec = parse_spec(spec_dict(flow, grid={"env.reward.alpha": [1], "agent.alpha": ["a/b"]}))
+    # (agent.alpha is not a real field: expansion does not resolve, planning would refuse it)
+    (t, _) = expand_trials(spec, ["synth"])
+    assert t.id == "ppo-env.reward.alpha=1-agent.alpha=a_b-s0"
+    assert format_value([1, 2]) == "_1_2_" and format_value(0.5) == "0.5"
+
+
+def test_ids_that_collide_are_refused(flow):
+    spec = parse_spec(spec_dict(flow, grid={"env.name": ["a/b", "a_b"]}))
+    with pytest.raises(ConfigError, match="same id"):
+        expand_trials(spec, ["synth"])
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"algos": ["ppo", "sac"]}, "unknown algo 'sac'"),
+    ({"bogus": 1}, "at bogus: unknown key"),
+    ({"resources": {"gpus": 1}}, "at resources.gpus: unknown key"),
+    ({"overrides": {"seed": 3}}, "'seed' cannot be overridden"),
+    ({"overrides": {"training.total_steps": 3}}, "cannot be overridden; the spec's steps"),
+    ({"training": {"threads": 2}}, "training.threads is set by resources.torch_threads"),
+    ({"steps": {"ppo-lstm": 10}}, "steps must give every algo"),
+    ({"grid": {"agent.lr": []}}, "grid key 'agent.lr' has no values"),
+    ({"name": "../escape"}, "at name"),
+    ({"seeds": [1, 1]}, "a seed is listed twice"),
+])
+def test_bad_specs_are_refused_with_one_message(flow, change, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        parse_spec(spec_dict(flow, **change))
+
+
+def test_planning_checks_every_trial_config(flow, tmp_path):
+    bad = parse_spec(spec_dict(flow, grid={"agent.epochs": [1, 0]}))
+    with pytest.raises(ConfigError, match=r"trial ppo-epochs=0-s0: invalid config at agent"):
+        plan_sweep(bad, tmp_path)
+    plan = plan_sweep(parse_spec(spec_dict(flow)), tmp_path / "sweeps")
+    assert [t.id for t in plan.trials] == ["ppo-s0", "ppo-s1"]
+    assert plan.sweep_dir == (tmp_path / "sweeps" / "tiny").resolve()
+    cfg = plan.configs["ppo-s1"]
+    assert cfg.seed == 1 and cfg.agent.num_envs == 8 and cfg.training.total_steps == 960
+    assert cfg.flow.path == str(flow.resolve()) and len(cfg.flow.sha256) == 64
+    assert not (tmp_path / "sweeps").exists()
+
+
+def test_a_changed_spec_is_refused_naming_the_change(flow, tmp_path):
+    plan = plan_sweep(parse_spec(spec_dict(flow)), tmp_path)
+    stored = json.loads(json.dumps(plan.document()))
+    check_unchanged(stored, plan)  # the same spec goes on
+    more_cpus = plan_sweep(parse_spec(spec_dict(flow, resources={"cpus": 2})), tmp_path)
+    check_unchanged(stored, more_cpus)  # CPUs per trial only schedule
+    changed = plan_sweep(parse_spec(spec_dict(flow, seeds=[0, 1, 2], steps=640)), tmp_path)
+    with pytest.raises(ConfigError) as info:
+        check_unchanged(stored, changed)
+    text = str(info.value)
+    assert "seeds [0, 1] -> [0, 1, 2]" in text and "steps 960 -> 640" in text
+    assert "\n" not in text
+    # Through run_sweep: refused before Ray is even imported, nothing written.
+    plan.sweep_dir.mkdir()
+    (plan.sweep_dir / SWEEP_FILE).write_text(json.dumps(stored))
+    before = sorted(p.name for p in plan.sweep_dir.iterdir())
+    with pytest.raises(ConfigError, match="was started with another spec"):
+        run_sweep(changed)
+    assert sorted(p.name for p in plan.sweep_dir.iterdir()) == before
+
+
+def test_a_changed_flow_record_is_refused(flow, tmp_path):
+    other = make_flow_file(tmp_path, frames=13)
+    plan = plan_sweep(parse_spec(spec_dict(other)), tmp_path)
+    stored = json.loads(json.dumps(plan.document()))
+    stored["flows"][0]["train"]["sha256"] = "0" * 64
+    with pytest.raises(ConfigError, match=r"flows\.synth\.train\.sha256"):
+        check_unchanged(stored, plan)
+
+
+def test_without_ray_one_line_says_how_to_install_it(flow, tmp_path, monkeypatch, capsys):
+    for key in ("RAY_USAGE_STATS_ENABLED", "RAY_AIR_NEW_OUTPUT", "RAY_DEDUP_LOGS",
+                "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS",
+                "RAY_ADDRESS"):
+        monkeypatch.setenv(key, "")  # so that monkeypatch restores it (here: unset) after
+        monkeypatch.delenv(key)
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    spec = write_spec(tmp_path / "s.yaml", spec_dict(flow))
+    code, out, err = run_cli(monkeypatch, capsys, "sweep", "run", spec,
+                             "--sweeps-dir", tmp_path / "sweeps")
+    assert code == 2
+    assert err.strip().splitlines() == [err.strip()] and err.startswith("error: uavflow sweep "
+                                                                        "needs Ray Tune")
+    assert "pip install 'ray[tune]>=2.61,<2.62'" in err
+    assert not (tmp_path / "sweeps" / "tiny").exists()
+
+
+def test_importing_the_cli_does_not_import_ray():
+    code = ("import sys, uavflow, uavflow.cli, uavflow.sweeps, uavflow.sweeps.spec; "
+            "print('ray' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    assert out.strip() == "False"
+
+
+# -- bad input through the console script ---------------------------------------------------------
+@pytest.mark.parametrize("case", ["unknown key", "unknown algo", "bad flow", "unknown field",
+                                  "not yaml"])
+def test_a_bad_spec_is_one_line_exit_2_and_no_sweep_dir(case, flow, tmp_path):
+    spec = spec_dict(flow)
+    if case == "unknown key":
+        spec["trainig"] = {"eval_every": 1}
+    elif case == "unknown algo":
+        spec["algos"] = ["dqn"]
+    elif case == "bad flow":
+        junk = tmp_path / "junk.nc"
+        junk.write_bytes(b"not a netCDF file at all")
+        spec["flows"] = [str(junk)]
+    elif case == "unknown field":
+        spec["grid"] = {"agent.no_such_field": [1, 2]}
+    path = write_spec(tmp_path / "spec.yaml", spec)
+    if case == "not yaml":
+        path.write_text("name: [unclosed\n")
+    sweeps = tmp_path / "sweeps"
+    r = uavflow("sweep", "run", path, "--sweeps-dir", sweeps, timeout=120)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""
+    expected = {"unknown key": "at trainig: unknown key", "unknown algo": "unknown algo 'dqn'",
+                "bad flow": "junk.nc", "unknown field": "no_such_field",
+                "not yaml": "is not valid YAML"}[case]
+    assert expected in lines[0]
+    assert not sweeps.exists()
+
+
+# -- real sweeps on Ray ---------------------------------------------------------------------------
+def reference_metrics(plan, trial_id: str, where: Path) -> str:
+    """metrics.csv of the same trial trained uninterrupted by the plain trainer."""
+    from uavflow.runs import prepare, start_run
+
+    trial = next(t for t in plan.trials if t.id == trial_id)
+    flow = plan.flow(trial.flow)
+    trainer = start_run(prepare(trial.run_spec, flow.train.path, flow.eval.path), where)
+    trainer.run()
+    return (trainer.run_dir / "metrics.csv").read_text()
+
+
+@pytest.fixture(scope="module")
+def tiny_sweep(tmp_path_factory):
+    """A 2-trial sweep on the embedded Ray (2 CPUs); trial s1 was interrupted after one
+    iteration before the sweep started, so the sweep resumes it.
+
+    Made once per test session, also under pytest-xdist: the first worker runs it, under a
+    lock, in the base folder all workers share; the others read what it left.
+    """
+    need_ray()
+    from filelock import FileLock
+
+    base = tmp_path_factory.getbasetemp()
+    # Under xdist each worker's base folder sits in the session's; else it is the session's.
+    root = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "tiny_sweep"
+    root.mkdir(exist_ok=True)
+    with FileLock(str(root / ".lock")):
+        flow = root / "flow.nc"
+        if not flow.is_file():
+            make_flow_file(root)
+        plan = plan_sweep(parse_spec(spec_dict(flow)), root / "sweeps")
+        spec = write_spec(root / "tiny.yaml", spec_dict(flow))
+        done = root / "run.json"
+        if not done.is_file():
+            _interrupted_trial(plan, "ppo-s1")
+            r = uavflow("sweep", "run", spec, "--sweeps-dir", root / "sweeps", "--num-cpus", 2)
+            done.write_text(json.dumps({"returncode": r.returncode, "stdout": r.stdout,
+                                        "stderr": r.stderr}))
+        run = subprocess.CompletedProcess([], **json.loads(done.read_text()))
+    return {"plan": plan, "spec": spec, "run": run, "tmp": tmp_path_factory.mktemp("ref")}
+
+
+def _interrupted_trial(plan, trial_id: str) -> None:
+    """The trial's run directory after one iteration, as a Ctrl-C would leave it."""
+    from uavflow.runs.trainer import Trainer
+    from uavflow.sweeps.spec import prepare_trial
+    from uavflow.sweeps.trial import _create
+
+    trial = next(t for t in plan.trials if t.id == trial_id)
+    plan.sweep_dir.mkdir(parents=True, exist_ok=True)
+    prepared = prepare_trial(trial, plan.flow(trial.flow))
+    _create(plan.sweep_dir / trial.id, prepared, ["test"])
+    assert Trainer(plan.sweep_dir / trial.id, prepared).run(max_iterations=1).status == "stopped"
+
+
+def test_sweep_trains_standard_run_directories(tiny_sweep):
+    r, plan = tiny_sweep["run"], tiny_sweep["plan"]
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == str(plan.sweep_dir)
+    assert "embedded Ray: 1 node(s), 2 CPU(s)" in r.stderr
+    doc = json.loads((plan.sweep_dir / SWEEP_FILE).read_text())
+    assert [t["id"] for t in doc["trials"]] == ["ppo-s0", "ppo-s1"]
+    for tid in ("ppo-s0", "ppo-s1"):
+        run = plan.sweep_dir / tid
+        for name in ("config.json", "facts.json", "metrics.csv", "timing.csv",
+                     "checkpoints/last.pt", "checkpoints/best.pt", "sweep_facts.json"):
+            assert (run / name).is_file(), f"{tid}: {name}"
+        config = json.loads((run / "config.json").read_text())
+        assert config == doc["trials"][int(tid[-1])]["config"]
+        rows = (run / "metrics.csv").read_text().splitlines()
+        assert len(rows) == 1 + 3
+        facts = json.loads((run / "sweep_facts.json").read_text())
+        assert facts["finished"] is True and facts["final"]["env_steps"] == 3 * ITERATION
+        assert facts["node"]["node_ip"] == "127.0.0.1" and facts["node"]["node_id"]
+        assert f"{tid}: finished" in r.stderr.replace("trial ", "")
+    assert not list(plan.sweep_dir.glob(".staging-*"))
+
+
+def test_sweep_runs_are_those_of_the_trainer_and_resume_exactly(tiny_sweep):
+    plan, tmp = tiny_sweep["plan"], tiny_sweep["tmp"]
+    for tid in ("ppo-s0", "ppo-s1"):
+        want = reference_metrics(plan, tid, tmp / "reference")
+        assert (plan.sweep_dir / tid / "metrics.csv").read_text() == want, tid
+    attempts = json.loads((plan.sweep_dir / "ppo-s1" / "sweep_facts.json").read_text())[
+        "attempts"]
+    assert [(a["kind"], a["from_env_steps"]) for a in attempts] == [("resume", ITERATION)]
+    sessions = json.loads((plan.sweep_dir / "ppo-s1" / "facts.json").read_text())["sessions"]
+    assert [s["kind"] for s in sessions] == ["start", "resume"]
+
+
+def test_rerunning_a_finished_sweep_does_no_training(tiny_sweep):
+    plan, spec = tiny_sweep["plan"], tiny_sweep["spec"]
+    # What training writes (not eval/ nor checkpoints/selected.*, which the report adds).
+    files = {p: p.stat().st_mtime_ns for tid in ("ppo-s0", "ppo-s1")
+             for p in (plan.sweep_dir / tid).rglob("*")
+             if p.is_file() and "eval" not in p.parts and not p.stem.startswith("selected")}
+    assert len(files) >= 2 * 9
+    r = uavflow("sweep", "run", spec, "--sweeps-dir", plan.sweep_dir.parent, "--num-cpus", 2)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "2 trial(s) had finished before: skipped" in r.stderr
+    assert "embedded Ray" not in r.stderr  # nothing left to run: Ray is not even started
+    assert {p: p.stat().st_mtime_ns for p in files} == files
+
+
+# -- a two-node cluster on loopback -----------------------------------------------------------
+def _free_port(host: str) -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def _processes_in(folders: list[Path]) -> set[int]:
+    """Live processes whose working directory is one of ``folders``, and their descendants
+    (Ray's processes inherit the cwd of the ``ray start`` that made them)."""
+    table: dict[int, tuple[int, str]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+            cwd = os.readlink(f"/proc/{entry}/cwd")
+        except OSError:
+            continue
+        if stat[0] != "Z":
+            table[int(entry)] = (int(stat[1]), cwd)
+    roots = {str(f.resolve()) for f in folders}
+    found = {pid for pid, (_, cwd) in table.items() if cwd in roots}
+    grew = True
+    while grew:
+        new = {pid for pid, (ppid, _) in table.items() if ppid in found} - found
+        grew = bool(new)
+        found |= new
+    return found - {os.getpid(), os.getppid()}
+
+
+def _kill(pids: set[int]) -> None:
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for pid in pids:
+            try:
+                os.kill(pid, sig)
+            except (ProcessLookupError, PermissionError):
+                pass
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and any(Path(f"/proc/{p}").exists() and not
+                                                  _zombie(p) for p in pids):
+            time.sleep(0.1)
+
+
+def _zombie(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+@pytest.fixture
+def loopback_cluster(tmp_path):
+    """A head node at 127.0.0.2 and a worker node at 127.0.0.3, one CPU each, started with
+    ``ray start`` and torn down by the PIDs they started. (Ray replaces 127.0.0.1 by the
+    machine's outward address when a cluster has several nodes; other loopback addresses
+    it keeps.)"""
+    need_ray()
+    import tempfile
+
+    head_dir, worker_dir = tmp_path / "head", tmp_path / "worker"
+    head_dir.mkdir()
+    worker_dir.mkdir()
+    temp = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))  # short: Ray's socket paths
+    port = _free_port("127.0.0.2")
+    ray = str(Path(sys.executable).parent / "ray")
+    # A node that stops answering is declared dead after ~2 s instead of ~15 s.
+    env = {**clean_env(), "RAY_USAGE_STATS_ENABLED": "0", "RAY_health_check_period_ms": "500",
+           "RAY_health_check_timeout_ms": "500", "RAY_health_check_failure_threshold": "3"}
+    common = ["--num-cpus=1", "--disable-usage-stats",
+              f"--ray-client-server-port={_free_port('127.0.0.2')}"]
+    def start(args: list[str], cwd: Path) -> None:
+        r = subprocess.run([ray, "start", *args], cwd=cwd, env=env, capture_output=True,
+                           text=True, timeout=90)
+        if r.returncode:
+            pytest.fail(f"ray start {' '.join(args)} failed: {(r.stdout + r.stderr)[-1500:]}")
+
+    try:
+        start(["--head", "--node-ip-address=127.0.0.2", f"--port={port}",
+               "--include-dashboard=false", f"--temp-dir={temp}", *common], head_dir)
+        start([f"--address=127.0.0.2:{port}", "--node-ip-address=127.0.0.3", "--num-cpus=1",
+               "--disable-usage-stats"], worker_dir)
+        yield {"address": f"127.0.0.2:{port}", "head": head_dir, "worker": worker_dir}
+    finally:
+        _kill(_processes_in([head_dir, worker_dir]))
+        import shutil
+
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_a_two_node_sweep_runs_on_both_and_survives_losing_one(flow, loopback_cluster,
+                                                               tmp_path):
+    """Both trials start, one on each node; the worker node is killed (SIGKILL to its raylet
+    and workers) while its trial trains; that trial resumes from its last checkpoint on the
+    head node and ends with exactly the metrics of an uninterrupted run."""
+    iterations = 30
+    spec_data = spec_dict(flow, name="fault", steps=iterations * ITERATION)
+    spec = write_spec(tmp_path / "fault.yaml", spec_data)
+    sweep = tmp_path / "sweeps" / "fault"
+    proc = subprocess.Popen([str(UAVFLOW), "sweep", "run", spec, "--sweeps-dir", sweep.parent,
+                             "--address", loopback_cluster["address"]],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=clean_env())
+    victim, rows_at_kill = None, 0
+    try:
+        deadline = time.monotonic() + 180
+        while victim is None and time.monotonic() < deadline and proc.poll() is None:
+            for tid in ("ppo-s0", "ppo-s1"):
+                facts = sweep / tid / "sweep_facts.json"
+                metrics = sweep / tid / "metrics.csv"
+                if not (facts.is_file() and metrics.is_file()):
+                    continue
+                node = json.loads(facts.read_text())["node"]["node_ip"]
+                rows = len(metrics.read_text().splitlines()) - 1
+                if node == "127.0.0.3" and rows >= 3:
+                    _kill_now(_processes_in([loopback_cluster["worker"]]))
+                    victim, rows_at_kill = tid, rows
+                    break
+            time.sleep(0.05)
+        out, err = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert victim is not None, "the worker node's trial never got going"
+    assert rows_at_kill < iterations, "the trial finished before the node was killed"
+    assert proc.returncode == 0, err[-3000:]
+    assert "2 node(s), 2 CPU(s)" in err
+    starts = {}
+    for tid in ("ppo-s0", "ppo-s1"):
+        facts = json.loads((sweep / tid / "sweep_facts.json").read_text())
+        assert facts["finished"] is True
+        starts[tid] = facts["attempts"][0]["node_ip"]
+    assert sorted(starts.values()) == ["127.0.0.2", "127.0.0.3"]
+    attempts = json.loads((sweep / victim / "sweep_facts.json").read_text())["attempts"]
+    assert [(a["kind"], a["node_ip"]) for a in attempts] == [("start", "127.0.0.3"),
+                                                             ("resume", "127.0.0.2")]
+    assert attempts[1]["from_env_steps"] >= 2 * ITERATION  # from its last checkpoint
+    assert "status" not in attempts[0]  # the killed attempt never got to say how it ended
+    plan = plan_sweep(parse_spec(spec_data), tmp_path / "sweeps")
+    want = reference_metrics(plan, victim, tmp_path / "reference")
+    got = (sweep / victim / "metrics.csv").read_text()
+    assert got == want  # nothing lost, nothing duplicated, bit-identical
+    assert [int(line.split(",")[0]) for line in got.splitlines()[1:]] == list(
+        range(1, iterations + 1))
+
+
+def _kill_now(pids: set[int]) -> None:
+    """SIGKILL, as a machine that dies would."""
+    assert pids
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+# -- the report -------------------------------------------------------------------------------
+PAPER_COLUMNS = ("| agent | seeds | env steps / seed | SR % (ours) | CR % (ours) | SR % (paper) "
+                 "| CR % (paper) | SR per seed (0 / 1 / ...) | CR per seed |")
+
+
+def test_report_pools_the_selected_checkpoints_beside_the_baselines(tiny_sweep):
+    plan = tiny_sweep["plan"]
+    assert tiny_sweep["run"].returncode == 0
+    r = uavflow("sweep", "report", "tiny", "--sweeps-dir", plan.sweep_dir.parent, "-n", 40,
+                "--select-episodes", 16, "-k", 2, "--json", timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = json.loads(r.stdout)
+    (cell,) = doc["cells"]
+    assert cell["label"] == "PPO" and cell["trials"] == ["ppo-s0", "ppo-s1"]
+    assert cell["seeds"] == [0, 1] and doc["test"] == {"episodes": 40, "seed": 0,
+                                                        "num_envs": 100}
+    runs = cell["runs"]
+    assert [t["checkpoint"] for t in runs] == ["selected", "selected"]
+    for run in runs:
+        selection = json.loads((Path(run["run"]) / "checkpoints" / "selected.json").read_text())
+        assert selection["episodes"] == 16 and selection["seed"] == 2_000_003
+        assert run["tests"]["selected"]["chosen"] == selection["selected"]
+        assert run["success"]["n"] == 40
+    assert cell["success"]["k"] == sum(run["success"]["k"] for run in runs)
+    assert cell["success"]["n"] == 80
+    assert cell["per_seed"]["success"] == [run["success"]["rate"] for run in runs]
+    lo, hi = cell["crash"]["low"], cell["crash"]["high"]
+    assert lo <= cell["crash"]["rate"] <= hi
+    assert [b["name"] for b in doc["baselines"]] == ["straight", "planner"]
+    base = json.loads((plan.sweep_dir / "report" / "baselines" / "planner-n40-s0.json"
+                       ).read_text())
+    test = json.loads((Path(runs[0]["run"]) / "eval" / "test-selected-n40-s0.json").read_text())
+    assert base["flow"]["sha256"] == test["flow"]["sha256"] and base["env"] == test["env"]
+    assert (base["seed"], base["num_envs"]) == (test["seed"], test["num_envs"])
+    md = (plan.sweep_dir / "report" / "report.md").read_text()
+    assert PAPER_COLUMNS in md and "| PPO | 2 | 960 |" in md
+    assert (plan.sweep_dir / "report" / "curves.png").stat().st_size > 1000
+    assert json.loads((plan.sweep_dir / "report" / "report.json").read_text()) == doc
+
+
+def test_report_of_something_that_is_not_a_sweep(tmp_path):
+    r = uavflow("sweep", "report", tmp_path, "--sweeps-dir", tmp_path, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("error: ")
+    assert "is not a sweep" in r.stderr
+
+
+def test_the_example_specs_are_valid(flow):
+    from uavflow.sweeps import load_spec
+
+    root = Path(__file__).resolve().parents[1] / "examples" / "sweeps"
+    smoke = load_spec(root / "smoke.yaml")
+    assert [t.id for t in expand_trials(smoke, ["builtin"])] == ["ppo-s0", "ppo-s1"]
+    paper = load_spec(root / "paper_table.yaml")
+    trials = expand_trials(paper, ["builtin"])
+    assert len(trials) == 9
+    assert {t.algo: t.run_spec["training"]["total_steps"] for t in trials} == {
+        "ppo-lstm": 8_000_000, "ppo": 8_000_000, "td3": 250_000}
+    assert all("agent" not in t.run_spec and "env" not in t.run_spec for t in trials)
+    from uavflow.sweeps.tune import corners, load_tune_spec
+
+    search = load_tune_spec(root / "tune_ppo.yaml")
+    assert corners(search) == [{"agent.lr": 1e-4, "agent.epochs": 4, "agent.entropy_coef": 1e-4},
+                               {"agent.lr": 3e-3, "agent.epochs": 12, "agent.entropy_coef": 1e-2}]
+
+
+# -- uavflow tune ---------------------------------------------------------------------------------
+def tune_dict(flow: Path, **changes) -> dict:
+    spec = {"name": "toy", "algo": "ppo", "seed": 0,
+            "flow": {"name": "synth", "train": str(flow)}, "steps": 4 * ITERATION,
+            "trials": 4, "space": {"agent.lr": {"loguniform": [1e-7, 1e-2]}},
+            "overrides": dict(TINY_AGENT),
+            "training": {**TINY_TRAINING, "eval_episodes": 16, "eval_envs": 16,
+                         "checkpoint_every": 2},
+            "metric": "return", "asha": {"grace_steps": ITERATION, "reduction_factor": 2},
+            "validation_episodes": 32}
+    spec.update(changes)
+    return spec
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"space": {"agent.lr": {"normal": [0, 1]}}}, "give one of loguniform, uniform, int"),
+    ({"space": {"agent.epochs": {"int": [1.5, 4]}}}, "int takes integer bounds"),
+    ({"space": {"agent.lr": {"loguniform": [0, 1]}}}, "loguniform needs low > 0"),
+    ({"space": {"agent.hidden": {"choice": [[64, 32]]}}}, "choices must be numbers"),
+    ({"space": {"agent.epochs": {"int": [0, 4]}}}, "space at {'agent.epochs': 0}: invalid"),
+    ({"metric": "crash_rate"}, "unknown metric 'crash_rate'"),
+    ({"trails": 3}, "at trails: unknown key"),
+])
+def test_a_bad_tune_spec_is_one_line_and_writes_nothing(change, message, flow, tmp_path,
+                                                         monkeypatch, capsys):
+    spec = write_spec(tmp_path / "toy.json", tune_dict(flow, **change))
+    code, out, err = run_cli(monkeypatch, capsys, "tune", spec, "--tunes-dir",
+                             tmp_path / "tunes")
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith("error: ") and message in err, err
+    assert not (tmp_path / "tunes").exists()
+
+
+@pytest.mark.slow
+def test_tune_prefers_a_sane_learning_rate_and_asha_stops_trials_early(flow, tmp_path):
+    need_ray()
+    from uavflow.runs import prepare, read_config_file
+
+    spec = write_spec(tmp_path / "toy.json", tune_dict(flow))
+    r = uavflow("tune", spec, "--tunes-dir", tmp_path / "tunes", "--num-cpus", 2, "--json",
+                timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    doc = json.loads(r.stdout)
+    rows, best = doc["rows"], doc["best"]
+    assert len(rows) == 4 and all(row["state"] != "error" for row in rows)
+    assert any(row["state"] == "stopped early" for row in rows)
+    lrs = [row["params"]["agent.lr"] for row in rows]
+    assert best["params"]["agent.lr"] > min(lrs)
+    scores = [row["score"] for row in rows if row["score"] is not None]
+    assert best["val_score"] > min(scores)
+    folder = tmp_path / "tunes" / "toy"
+    config = read_config_file(folder / "best_config.json")  # what uavflow train --config takes
+    prepared = prepare(config)
+    assert prepared.config.agent.lr == best["params"]["agent.lr"]
+    assert prepared.config.flow.path == str(flow.resolve())
+    assert (folder / "trials.md").read_text().count("| ppo-t") == 4
+    seeds = {json.loads(p.read_text())["seed"] for p in folder.glob("*/eval/*.json")}
+    assert seeds == {2_000_003}  # validation episodes only: never the test episodes
