@@ -127,3 +127,25 @@ def easy_urban_env(num_envs: int, **overrides):
                               target_radius=0.3, max_steps=40, speed_cap=1.0,
                               heading_range=(-np.pi / 6, np.pi / 6), **overrides)
     return UrbanFlowVectorEnv(num_envs, flow, config)
+
+
+def steering_urban_env(num_envs: int, **overrides):
+    """The urban env with targets off the initial heading, so that reaching them takes
+    steering: still air (speed cap 1), no buildings, a steady record (one frame), the start
+    near (1, 1.5) h, the target 0.5-1.1 h east of it and up to 0.6 h north or south (radius
+    0.3), and the initial heading anywhere within 90 degrees of the x axis, so the target
+    lies up to ~140 degrees to either side of the nose. Flying straight on reaches it only
+    when it happens to lie ahead (about a fifth of the episodes), and turning to a fixed
+    heading (due east) about half the time: the target's bearing must be read. The UAV
+    starts at rest. Agent steps of 0.25 (14 per episode) and an angular acceleration bound
+    of 1.6 (about twice the presets' pi/4) keep the task learnable within seconds."""
+    from uavflow.envs import EnvConfig, UrbanFlowVectorEnv
+    from uavflow.envs.testing import paper_geometry_flow
+
+    flow = paper_geometry_flow("still", buildings=False, frames=1)
+    settings = {"dt": 0.25, "max_steps": 14, "speed_cap": 1.0, "angular_accel_max": 1.6,
+                "target_radius": 0.3, "start_area": {"x": (0.9, 1.1), "y": (1.4, 1.6)},
+                "target_area": {"x": (1.6, 2.0), "y": (1.0, 2.0)},
+                "heading_range": (-np.pi / 2, np.pi / 2)}
+    config = EnvConfig.preset("default", **{**settings, **overrides})
+    return UrbanFlowVectorEnv(num_envs, flow, config)

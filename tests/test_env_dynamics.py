@@ -140,4 +140,8 @@ def test_wrap_angle_range():
     for a in np.concatenate([np.linspace(-20, 20, 2001), [math.pi, -math.pi, 3 * math.pi]]):
         w = wrap_angle(a)
         assert -math.pi <= w < math.pi
-        assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
+        # The same angle, sign included (cos alone would pass a mirrored -w): a - w is a
+        # whole number of turns.
+        turns = (a - w) / (2 * math.pi)
+        assert abs(turns - round(turns)) < 1e-12, (a, w)
+        assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)

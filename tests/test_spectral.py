@@ -105,11 +105,14 @@ def test_forced_turbulence_has_the_dual_cascade(forced_run):
 
 def test_forced_turbulence_spectrum_is_steep_in_the_enstrophy_range(forced_run):
     # Kraichnan: E(k) ~ k^-3 above k_f; drag and the short range of a 64^2 grid steepen it
-    # (128^2 gives about -4, see the README). We test the slope over k in [8, 16].
+    # (the README's -4.1 is over k in [8, 21]). We test the slope over k in [8, 16]: this
+    # run (seed 3) measures -4.22 there, and eight forcing seeds give -3.98 to -4.39, so
+    # +-0.3 about the measured value holds for any forcing stream while a spectrum off by
+    # a power of k, or a solver whose dissipation or dealiasing is off, falls outside it.
     k, ek = forced_run["k"], forced_run["spectrum"]
     sel = (k >= 8) & (k <= 16)
     slope = np.polyfit(np.log(k[sel]), np.log(ek[sel]), 1)[0]
-    assert -6.5 < slope < -3.0
+    assert slope == pytest.approx(-4.22, abs=0.3)
     # The energy sits at and above the forcing scale, not in the dissipation range.
     assert np.sum(ek[k <= 5]) > 0.8 * np.sum(ek)
 

@@ -11,6 +11,7 @@ from PIL import Image
 
 import uavflow.validate as validate
 from tests.cli_helpers import run_cli
+from uavflow.envs.zermelo import OUTCOMES
 from uavflow.errors import ConfigError
 from uavflow.flow import FlowField
 from uavflow.flow.analytic import taylor_green_flow, uniform_flow
@@ -35,16 +36,32 @@ def test_closed_forms_hold():
     assert all(c.passed and c.rel_error < validate.CLOSED_FORM_RTOL for c in checks)
 
 
+def _spoil_pairs_0_and_1(real):
+    """fly_policy with pair 0 timed out and pair 1 arriving 1.5x later than it did."""
+
+    def spoiled(*args, **kwargs):
+        t_rl, outcome, paths = real(*args, **kwargs)
+        t_rl, outcome = t_rl.copy(), outcome.copy()
+        t_rl[0], outcome[0] = np.nan, OUTCOMES.index("timeout")
+        t_rl[1] *= 1.5
+        return t_rl, outcome, paths
+
+    return spoiled
+
+
 def test_end_to_end_report_figure_and_exit_codes(weak_current, tmp_path, monkeypatch, capsys):
     runs = tmp_path / "runs"
+    # The real thresholds (no --min-success / --max-ratio): issue 7's goals.
     code, out, err = run_cli(monkeypatch, capsys, "validate", "zermelo", "--flow",
-                             str(weak_current), *TINY, "--runs-dir", str(runs),
-                             "--min-success", "0", "--max-ratio", "100", "--json")
+                             str(weak_current), *TINY, "--runs-dir", str(runs), "--json")
     assert code == 0, err
     rep = json.loads(out)
+    assert rep["thresholds"] == validate.GOALS == {"min_success": 0.99, "max_ratio": 1.10}
     assert rep["passed"] and all(rep["checks"].values())
-    assert rep["pairs"] == 4 and rep["on"]["found"] == 4 and rep["rl"]["success"] >= 1
-    assert rep["ratio"]["pairs"] >= 1 and rep["ratio"]["min"] > 1.0 - 1e-3  # ON is optimal
+    # In the weak current even 5120 steps of PPO reach every target nearly as fast as ON.
+    assert rep["pairs"] == 4 and rep["on"]["found"] == 4 and rep["rl"]["success"] == 4
+    assert rep["ratio"]["pairs"] == 4 and rep["ratio"]["min"] > 1.0 - 1e-3  # ON is optimal
+    assert rep["ratio"]["mean"] <= 1.10
     run = runs / next(p.name for p in runs.iterdir() if "-ppo-" in p.name)
     assert rep["files"]["json"] == str(run / "eval" / "validate_zermelo.json")
     saved = json.loads((run / "eval" / "validate_zermelo.json").read_text())
@@ -57,15 +74,32 @@ def test_end_to_end_report_figure_and_exit_codes(weak_current, tmp_path, monkeyp
     assert config.env_kind == "zermelo" and config.flow.path == str(weak_current)
     assert (run / "metrics.csv").is_file() and (run / "checkpoints" / "last.pt").is_file()
 
-    # Same pairs, same training, a ratio bound no agent meets: exit 1 with the same figures
-    # (determinism from the seed). The closed forms passed above; skip their 5 s here.
+    # Same pairs, same training (determinism from the seed), the RL flights spoiled: pair 0
+    # never arrives (success 3/4 < 0.99) and pair 1 takes 1.5x as long, which lifts the mean
+    # ratio over 1.10. The default thresholds fail both checks: exit 1. (The closed forms
+    # passed above; skip their 5 s here.)
     checks = [validate.ClosedFormCheck(**c) for c in rep["closed_forms"]]
     monkeypatch.setattr(validate, "closed_form_checks", lambda: checks)
+    monkeypatch.setattr(validate, "fly_policy", _spoil_pairs_0_and_1(validate.fly_policy))
     code, out, _ = run_cli(monkeypatch, capsys, "validate", "zermelo", "--flow", str(weak_current),
-                       *TINY, "--runs-dir", str(runs), "--max-ratio", "1.0", "--json")
-    again = json.loads(out)
-    assert code == 1 and not again["passed"] and not again["checks"]["mean_ratio"]
-    assert again["ratio"] == rep["ratio"] and again["rl"]["success"] == rep["rl"]["success"]
+                           *TINY, "--runs-dir", str(runs), "--json")
+    bad = json.loads(out)
+    ratios = np.array([p["ratio"] for p in saved["per_pair"]])
+    spoiled_mean = (1.5 * ratios[1] + ratios[2] + ratios[3]) / 3
+    assert spoiled_mean > 1.10 >= rep["ratio"]["mean"]
+    assert bad["rl"]["success_rate"] == 0.75 and bad["ratio"]["pairs"] == 3
+    assert bad["ratio"]["mean"] == pytest.approx(spoiled_mean, rel=1e-12)
+    assert code == 1 and not bad["passed"]
+    assert bad["checks"] == {"closed_forms": True, "rl_success": False, "mean_ratio": False}
+
+    # The same flights against thresholds set exactly at their values: both bounds are
+    # inclusive and the flags reach the checks, so it passes.
+    code, out, _ = run_cli(monkeypatch, capsys, "validate", "zermelo", "--flow", str(weak_current),
+                           *TINY, "--runs-dir", str(runs), "--json", "--min-success", "0.75",
+                           "--max-ratio", repr(bad["ratio"]["mean"]))
+    edge = json.loads(out)
+    assert edge["ratio"] == bad["ratio"] and edge["rl"]["success_rate"] == 0.75
+    assert code == 0 and edge["passed"] and all(edge["checks"].values())
 
 
 def test_perturbed_on_fails_the_closed_forms_loudly(tmp_path, monkeypatch, capsys):
