@@ -230,7 +230,11 @@ def test_write_urban_records_with_provenance_and_regenerate(tmp_path) -> None:
     assert np.array_equal(open_flow(again[0]).u, train.u)
 
 
-def test_progress_bar_runs(capsys) -> None:
+def test_progress_bar_runs_on_a_terminal_and_stays_silent_on_a_pipe(capsys, monkeypatch) -> None:
+    list(simulate_channel(tiny("cylinder", frames=2), progress=True, threads=1))
+    assert capsys.readouterr().err == ""  # captured stderr is not a terminal: no cut-off bar
+    monkeypatch.setenv("FORCE_COLOR", "1")  # rich then treats the stream as a terminal
+    monkeypatch.setenv("TTY_COMPATIBLE", "1")
     list(simulate_channel(tiny("cylinder", frames=2), progress=True, threads=1))
     assert "h/U" in capsys.readouterr().err
 
