@@ -6,7 +6,7 @@ class UavflowError(Exception):
 
 
 class FlowValidationError(UavflowError):
-    """A flow file does not meet the data contract (DESIGN.md, "Flow data")."""
+    """A flow file does not meet the data contract (README, "Flow data: the on-disk contract")."""
 
 
 class ConfigError(UavflowError):

@@ -13,7 +13,7 @@ from uavflow.errors import UavflowError
 from uavflow.flow.dataset import open_flow
 
 flow_app = typer.Typer(
-    help="Generate, inspect and render flow records (netCDF, the DESIGN.md contract).",
+    help="Generate, inspect and render flow records (netCDF; the contract: README, \"Flow data\").",
     no_args_is_help=False,
 )
 app.add_typer(flow_app, name="flow")

@@ -68,7 +68,7 @@ def ingest_cmd(
     progress: bool = typer.Option(True, "--progress/--no-progress",
                                   help="Show a progress bar over snapshots."),
 ) -> None:
-    """Ingest external flow data into a validated flow file (DESIGN.md contract).
+    """Ingest external flow data into a validated flow file (the README's "Flow data" contract).
 
     3D Nek5000 fields are sliced at z = --z0 by spectral interpolation inside the
     elements; every input is interpolated onto a regular grid with weights computed

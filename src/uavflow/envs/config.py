@@ -2,7 +2,7 @@
 
 Every number the environment uses lives here. Two presets:
 
-- ``paper``: the constants of the authors' public code (DESIGN.md), with their
+- ``paper``: the constants of the authors' public code, with their
   bugs not reproduced: the starting snapshot is random, success means being
   within ``target_radius`` of the target (a disc, not an annulus), the
   acceleration penalties are ``-0.2|a| - 0.5|omega_dot|`` (not swapped), and the

@@ -1,4 +1,4 @@
-"""The flow-field data model: the netCDF contract of DESIGN.md, in memory and on disk.
+"""The flow-field data model: the netCDF contract (README, "Flow data"), in memory and on disk.
 
 A flow record is an :class:`xarray.Dataset` with
 
