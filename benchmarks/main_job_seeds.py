@@ -53,10 +53,12 @@ def one_seed(seed: int, steps: int, runs_dir: Path, heldout: str, train: str
     return row
 
 
-def baseline(name: str, runs_dir: Path, heldout: str) -> dict[str, float]:
+def baseline(name: str, run: str, runs_dir: Path, heldout: str) -> dict[str, float]:
+    """A baseline on the run's evaluation env (its frozen speed cap), as the main job flies
+    it."""
     path = runs_dir / f"{name}.json"
     if not path.is_file():
-        atomic_write_text(path, sh(UAVFLOW, "eval", "--policy", name, "--flow", heldout,
+        atomic_write_text(path, sh(UAVFLOW, "eval", run, "--policy", name, "--flow", heldout,
                                    "--episodes", str(EPISODES),
                                    "--out", str(runs_dir / "baselines"), "--json"))
     rates = json.loads(path.read_text())["summary"]["rates"]
@@ -78,7 +80,8 @@ def main() -> None:
     args.runs_dir.mkdir(parents=True, exist_ok=True)
     train, heldout = sh(UAVFLOW, "flow", "generate", "--cached").splitlines()
     rows = [one_seed(s, args.steps, args.runs_dir, heldout, train) for s in args.seeds]
-    base = {name: baseline(name, args.runs_dir, heldout) for name in ("straight", "planner")}
+    base = {name: baseline(name, rows[0]["run"], args.runs_dir, heldout)
+            for name in ("straight", "planner")}
     commit = sh("git", "rev-parse", "--short", "HEAD")
     lines = [
         "# The main job over seeds",

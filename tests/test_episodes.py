@@ -230,3 +230,18 @@ def test_training_time_evaluation_flies_distinct_episodes(tmp_path, monkeypatch)
     trainer = start_run(prepare(spec, flow_file(tmp_path)), tmp_path / "runs")
     trainer.run()
     assert tables and all(len(_draws(t)) == t["episode"].size == 30 for t in tables)
+
+
+def test_a_baseline_on_the_builtin_heldout_record_flies_the_training_cap():
+    """`uavflow eval --policy straight` without a run, on the built-in held-out record named
+    or implied, flies the cap a run trained on the built-in record would (its v_ref)."""
+    from uavflow.evaluate import evaluate_baseline
+    from uavflow.flow.builtin import default_flow_path
+
+    train, held = default_flow_path("train", progress=False), default_flow_path("heldout",
+                                                                                 progress=False)
+    v_train, v_held = open_flow(train).v_ref, open_flow(held).v_ref
+    assert v_train != v_held
+    for flow in (None, held, str(held)):
+        result = evaluate_baseline("straight", flow, episodes=2, num_envs=2)
+        assert result.meta["env"]["flow_speed"] == v_train

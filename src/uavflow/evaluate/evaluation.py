@@ -202,21 +202,22 @@ def evaluate_baseline(name: str, flow: str | os.PathLike[str] | FlowField | None
         field = _flow_for_run(run, flow if not isinstance(flow, FlowField) else None)
         env_config = run.config.eval_env
     else:
+        from uavflow.flow.builtin import default_flow_path, default_flow_paths
+
         if isinstance(flow, FlowField):
             field = flow
         elif flow is None:
-            from uavflow.flow.builtin import default_flow_path
-
             field = open_flow(default_flow_path("heldout"))
-            env_config = env_config or EnvConfig.preset("default")
-            if env_config.flow_speed is None:
-                # As a run trained on the built-in record flies here: its cap is frozen from
-                # the training record.
-                train = open_flow(default_flow_path("train"))
-                env_config = env_config.model_copy(update={"flow_speed": train.v_ref})
         else:
             field = open_flow(_existing(flow))
         env_config = env_config or EnvConfig.preset("default")
+        builtin = default_flow_paths()["heldout"].resolve()
+        if (env_config.flow_speed is None and field.path is not None
+                and Path(field.path).resolve() == builtin):
+            # As a run trained on the built-in record flies here: its cap is frozen from the
+            # built-in training record.
+            train = open_flow(default_flow_path("train"))
+            env_config = env_config.model_copy(update={"flow_speed": train.v_ref})
     n = min(num_envs, episodes)
     env = _make_env(field, env_config, n)
     pilot = make_baseline(name, env)
