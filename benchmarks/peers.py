@@ -289,7 +289,8 @@ def write_table(parts: list[dict[str, Any]], out: Path) -> str:
         ratios.append(
             f"| {part['algo']} vs {theirs['name']} | "
             f"{ours['steps_per_s'] / theirs['steps_per_s']:.1f} | {time_ratio} | {common_txt} | "
-            f"{sr_ratio:.2f} | {part['date']}, seed {part['seed']}, {part['steps']:,} steps |")
+            f"{sr_ratio:.2f} | {part['date']}, seed {part['seed']}, {part['steps']:,} steps"
+            f"{', commit ' + part['commit'] if part.get('commit') else ''} |")
     lines += ["", "## Ratios ours / theirs", "",
               "| pair | steps/s | wall time to 95% SR | wall time to the best SR both reached "
               "| final SR | run |",
@@ -302,6 +303,16 @@ def write_table(parts: list[dict[str, Any]], out: Path) -> str:
 
     atomic_write_text(out, text)
     return text
+
+
+def _commit() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def main() -> None:
@@ -325,6 +336,7 @@ def main() -> None:
         for algo in args.pairs:
             every = args.eval_every or (20_000 if algo == "td3" else 25_600)
             part = run_pair(algo, args.steps, every, args.seed)
+            part["commit"] = _commit()
             part["command"] = " ".join([".venv/bin/python", *sys.argv[:1], "--pairs", algo,
                                         "--steps", str(args.steps), "--seed", str(args.seed)])
             atomic_write_json(args.parts / f"{algo}-s{args.seed}.json", part)
