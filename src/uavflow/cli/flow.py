@@ -24,7 +24,8 @@ def info(
     file: Path = typer.Argument(..., help="A flow file (netCDF)."),
     json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
-    """Validate a flow file and print its grid, time span, v_max, obstacles and provenance."""
+    """Validate a flow file and print its grid, time span, v_max and v_ref, obstacles and
+    provenance."""
     flow = open_flow(file)
     facts = flow.summary()
     if json_out:
@@ -43,9 +44,13 @@ def info(
     table.add_row("time", f"{t['frames']} frames, t in [{t['start']:.4g}, {t['end']:.4g}], "
                           f"dt={t['dt']:.4g} h/U_inf")
     table.add_row("v_max", f"{facts['v_max']:.4g} U_inf")
+    table.add_row("v_ref", f"{facts['v_ref']:.4g} U_inf (99.99th percentile: the speed cap's "
+                           "reference)")
     if facts["reynolds_number"] is not None:
         table.add_row("Re", f"{facts['reynolds_number']:.4g}")
     periodic = [a for a, p in facts["periodic"].items() if p]
+    if facts["periodic_time"]:
+        periodic.append("time")
     table.add_row("periodic", ", ".join(periodic) if periodic else "no")
     for k, o in enumerate(facts["obstacles"]):
         table.add_row(f"obstacle {k}", f"x in [{o['xmin']:.4g}, {o['xmax']:.4g}], "
