@@ -131,14 +131,19 @@ def apply_sets(spec: dict[str, Any], sets: list[str]) -> dict[str, Any]:
             value = json.loads(raw)
         except json.JSONDecodeError:
             value = raw
-        node = out
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"--set {key}: {part} is not a section")
-        node[parts[-1]] = value
+        set_key(out, key, value, "--set")
     return out
+
+
+def set_key(spec: dict[str, Any], key: str, value: Any, what: str = "override") -> None:
+    """``spec[a][b][c] = value`` for ``key = "a.b.c"`` (sections created as needed)."""
+    node = spec
+    parts = key.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"{what} {key}: {part} is not a section")
+    node[parts[-1]] = value
 
 
 def _env_config(kind: str, spec: Any, where: str) -> EnvConfig | ZermeloConfig:

@@ -194,15 +194,20 @@ def parse_spec(data: dict[str, Any], source: str = "sweep spec") -> SweepSpec:
     try:
         return SweepSpec.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "top level"
-        msg = first["msg"].removeprefix("Value error, ")
-        if first["type"] == "extra_forbidden":
-            msg = "unknown key"
-        value = first.get("input")
-        shown = "" if isinstance(value, dict | list) or first["type"] == "missing" \
-            else f" (got {value!r})"
-        raise ConfigError(f"invalid {source} at {where}: {msg}{shown}") from None
+        raise spec_error(exc, source) from None
+
+
+def spec_error(exc: ValidationError, source: str) -> ConfigError:
+    """The first problem of a spec as one line: where, what, and the value given."""
+    first = exc.errors()[0]
+    where = ".".join(str(p) for p in first["loc"]) or "top level"
+    msg = first["msg"].removeprefix("Value error, ")
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    value = first.get("input")
+    shown = "" if isinstance(value, dict | list) or first["type"] == "missing" \
+        else f" (got {value!r})"
+    return ConfigError(f"invalid {source} at {where}: {msg}{shown}")
 
 
 def load_spec(path: str | Path) -> SweepSpec:
@@ -256,19 +261,10 @@ def _short_keys(keys: list[str]) -> dict[str, str]:
     return {k: (s if last.count(s) == 1 else k) for k, s in zip(keys, last, strict=True)}
 
 
-def set_key(spec: dict[str, Any], key: str, value: Any) -> None:
-    """``spec[a][b][c] = value`` for ``key = "a.b.c"`` (sections created as needed)."""
-    node = spec
-    parts = key.split(".")
-    for part in parts[:-1]:
-        node = node.setdefault(part, {})
-        if not isinstance(node, dict):
-            raise ConfigError(f"override {key}: {part} is not a section")
-    node[parts[-1]] = value
-
-
 def expand_trials(spec: SweepSpec, flow_names: list[str]) -> list[Trial]:
     """Every trial, in order algos x grid x flows x seeds, with unique readable ids."""
+    from uavflow.runs.config import set_key
+
     keys = list(spec.grid)
     short = _short_keys(keys)
     trials = []

@@ -56,7 +56,7 @@ from uavflow.sweeps.spec import (
     prepare_trial,
     read_spec_file,
     resolve_flows,
-    set_key,
+    spec_error,
 )
 
 TUNE_FILE = "tune.json"
@@ -155,12 +155,7 @@ def load_tune_spec(path: str | Path) -> TuneSpec:
     try:
         return TuneSpec.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "top level"
-        msg = first["msg"].removeprefix("Value error, ")
-        if first["type"] == "extra_forbidden":
-            msg = "unknown key"
-        raise ConfigError(f"invalid tune spec {path} at {where}: {msg}") from None
+        raise spec_error(exc, f"tune spec {path}") from None
 
 
 def corners(spec: TuneSpec) -> list[dict[str, Any]]:
@@ -174,6 +169,8 @@ def corners(spec: TuneSpec) -> list[dict[str, Any]]:
 
 def run_spec(spec: TuneSpec, params: dict[str, Any]) -> dict[str, Any]:
     """The ``uavflow train``-style spec of a trial with ``params``."""
+    from uavflow.runs.config import set_key
+
     out: dict[str, Any] = {}
     for key, value in {**spec.overrides, **params}.items():
         set_key(out, key, value)
