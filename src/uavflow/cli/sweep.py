@@ -270,10 +270,6 @@ def _trials_table(rows: list[dict[str, Any]], keys: list[str], best: dict[str, A
 
 
 def _short(v: Any) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    if isinstance(v, int) and not isinstance(v, bool):
-        return f"{v:,}"
-    return str(v)
+    from uavflow.sweeps.tune import format_cell
+
+    return format_cell(v, str)

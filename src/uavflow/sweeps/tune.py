@@ -392,17 +392,19 @@ def trials_markdown(spec: TuneSpec, rows: list[dict[str, Any]], best: dict[str, 
              "|---|---|" + "---:|" * (len(keys) + 3)]
     for r in rows:
         mark = " **best**" if best is not None and r["trial"] == best["trial"] else ""
-        vals = " | ".join(_fmt(r["params"].get(k)) for k in keys)
+        vals = " | ".join(format_cell(r["params"].get(k)) for k in keys)
         lines.append(f"| {r['trial']}{mark} | {r['state']} | {vals} | "
-                     f"{_fmt(r['env_steps'])} | {_fmt(r['score'])} | {_fmt(r['val_score'])} |")
+                     f"{format_cell(r['env_steps'])} | {format_cell(r['score'])} | "
+                     f"{format_cell(r['val_score'])} |")
     return "\n".join(lines) + "\n"
 
 
-def _fmt(v: Any) -> str:
+def format_cell(v: Any, other: Callable[[Any], str] = json.dumps) -> str:
+    """A table cell: "-" for None, 4 significant digits, thousands separators, else ``other``."""
     if v is None:
         return "-"
     if isinstance(v, float):
         return f"{v:.4g}"
     if isinstance(v, int) and not isinstance(v, bool):
         return f"{v:,}"
-    return json.dumps(v)
+    return other(v)
