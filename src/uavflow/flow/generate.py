@@ -275,6 +275,22 @@ def _output_grid(cfg: ChannelFlowConfig) -> tuple[np.ndarray, np.ndarray]:
     return np.linspace(wx0, wx1, nx + 1), np.linspace(wy0, wy1, ny + 1)
 
 
+def sponge_fields(
+    cfg: ChannelFlowConfig, lat: LatticeUnits, xc: np.ndarray, shape: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-cell BGK relaxation time and sponge strength, each ``shape`` (x last, cell
+    centres ``xc``): the molecular ``tau`` grown towards ``sponge_tau`` and the strength
+    from 0 to ``sponge_strength`` over the last ``sponge_length``, quadratically in x."""
+    tau = np.full(shape, lat.tau)
+    sponge = np.zeros(shape)
+    if cfg.sponge_length > 0:
+        x1 = cfg.domain[1]
+        s = np.clip((xc - (x1 - cfg.sponge_length)) / cfg.sponge_length, 0.0, 1.0) ** 2
+        tau += (max(cfg.sponge_tau, lat.tau) - lat.tau) * s
+        sponge += cfg.sponge_strength * s
+    return tau, sponge
+
+
 def build_solver(
     cfg: ChannelFlowConfig, backend: str = "numba", parallel: bool = True
 ) -> tuple[D2Q9Channel, LatticeUnits]:
@@ -285,12 +301,7 @@ def build_solver(
     yc = y0 + (np.arange(lat.ny) + 0.5) * lat.dx
     solid = shapes_mask(xc, yc, np.asarray(cfg.rectangles, float).reshape(-1, 4),
                         np.asarray(cfg.circles, float).reshape(-1, 3))
-    tau = np.full((lat.ny, lat.nx), lat.tau)
-    sponge = np.zeros((lat.ny, lat.nx))
-    if cfg.sponge_length > 0:
-        s = np.clip((xc - (x1 - cfg.sponge_length)) / cfg.sponge_length, 0.0, 1.0)[None, :] ** 2
-        tau += (max(cfg.sponge_tau, lat.tau) - lat.tau) * s
-        sponge += cfg.sponge_strength * s
+    tau, sponge = sponge_fields(cfg, lat, xc, (lat.ny, lat.nx))
     u_in = lat.u * inflow_profile(cfg, yc)
     solver = D2Q9Channel(solid, tau, (u_in, np.zeros_like(u_in)), smagorinsky=cfg.smagorinsky,
                          sponge=sponge, top=cfg.top, backend=backend, parallel=parallel)

@@ -77,12 +77,37 @@ def cell_kinds(solid: np.ndarray, sponge: np.ndarray | None = None) -> np.ndarra
 
 def equilibrium(rho: np.ndarray, ux: np.ndarray, uy: np.ndarray) -> np.ndarray:
     """He-Luo incompressible equilibrium ``(9, *shape)``."""
-    usq = 1.5 * (ux * ux + uy * uy)
-    out = np.empty((9, *np.shape(rho)), dtype=np.float64)
-    for k in range(9):
-        cu = CX[k] * ux + CY[k] * uy
-        out[k] = W[k] * (rho + 3.0 * cu + 4.5 * cu * cu - usq)
+    return he_luo_equilibrium(rho, (ux, uy), (CX, CY), W)
+
+
+def he_luo_equilibrium(
+    rho: np.ndarray, u: tuple[np.ndarray, ...], c: tuple[tuple[int, ...], ...],
+    w: tuple[float, ...],
+) -> np.ndarray:
+    """He-Luo incompressible equilibrium ``(q, *shape)`` of any lattice: velocity
+    components ``u``, lattice velocities ``c`` (one tuple per axis) and weights ``w``."""
+    usq = 1.5 * sum(ua * ua for ua in u)
+    out = np.empty((len(w), *np.shape(rho)), dtype=np.float64)
+    for k in range(len(w)):
+        cu = sum(ca[k] * ua for ca, ua in zip(c, u, strict=True))
+        out[k] = w[k] * (rho + 3.0 * cu + 4.5 * cu * cu - usq)
     return out
+
+
+def smag_tau(tau0: float | np.ndarray, c_smag: float, q: float | np.ndarray) -> float | np.ndarray:
+    """Smagorinsky relaxation time (Hou et al. 1996) from the norm ``q = |Pi_neq|`` of the
+    non-equilibrium second moment, any lattice: ``(tau0 + sqrt(tau0^2 + c_smag q)) / 2``
+    with ``c_smag`` from :func:`smag_coeff`. Plain numpy; :func:`smagorinsky_tau` is the
+    same formula compiled for the kernels."""
+    return 0.5 * (tau0 + np.sqrt(tau0 * tau0 + c_smag * q))
+
+
+smagorinsky_tau = njit(cache=True, fastmath=False, error_model="numpy", inline="always")(smag_tau)
+
+
+def smag_coeff(cs: float) -> float:
+    """``18 sqrt(2) Cs^2``: the Smagorinsky constant ``Cs`` as it enters :func:`smag_tau`."""
+    return 18.0 * math.sqrt(2.0) * cs * cs
 
 
 # -- numba implementation -------------------------------------------------------------
@@ -147,8 +172,7 @@ def _collide(fout, j, i, f0, f1, f2, f3, f4, f5, f6, f7, f8, tau0, c_smag):
     nxy = (f5 - f6 + f7 - f8) - ux * uy
     tau = tau0
     if c_smag > 0.0:
-        q = math.sqrt(nxx * nxx + 2.0 * nxy * nxy + nyy * nyy)
-        tau = 0.5 * (tau0 + math.sqrt(tau0 * tau0 + c_smag * q))
+        tau = smagorinsky_tau(tau0, c_smag, math.sqrt(nxx * nxx + 2.0 * nxy * nxy + nyy * nyy))
     a = 4.5 * (1.0 - 1.0 / tau)
     usq = 1.5 * (ux * ux + uy * uy)
     tr = (nxx + nyy) * THIRD
@@ -257,12 +281,8 @@ def step_numba(
 ) -> None:
     """One fused stream+collide step from ``fin`` into ``fout`` (solid cells untouched)."""
     kernel = _kernel_parallel if parallel else _kernel_serial
-    kernel(fin, fout, kind, tau0, sponge, uin_x, uin_y, float(ramp), _smag_coeff(smagorinsky),
+    kernel(fin, fout, kind, tau0, sponge, uin_x, uin_y, float(ramp), smag_coeff(smagorinsky),
            bool(top_noslip))
-
-
-def _smag_coeff(cs: float) -> float:
-    return 18.0 * math.sqrt(2.0) * cs * cs
 
 
 # -- numpy reference ------------------------------------------------------------------
@@ -313,10 +333,9 @@ def step_numpy(
     nxx = (f[1] + f[3] + f[5] + f[6] + f[7] + f[8]) - rho * THIRD - ux * ux
     nyy = (f[2] + f[4] + f[5] + f[6] + f[7] + f[8]) - rho * THIRD - uy * uy
     nxy = (f[5] - f[6] + f[7] - f[8]) - ux * uy
-    c_smag = _smag_coeff(smagorinsky)
+    c_smag = smag_coeff(smagorinsky)
     if c_smag > 0.0:
-        q = np.sqrt(nxx * nxx + 2.0 * nxy * nxy + nyy * nyy)
-        tau = 0.5 * (tau0 + np.sqrt(tau0 * tau0 + c_smag * q))
+        tau = smag_tau(tau0, c_smag, np.sqrt(nxx * nxx + 2.0 * nxy * nxy + nyy * nyy))
     else:
         tau = tau0
     a = 4.5 * (1.0 - 1.0 / tau)
