@@ -175,6 +175,28 @@ def test_a_changed_flow_record_is_refused(flow, tmp_path):
         check_unchanged(stored, plan)
 
 
+def test_a_worker_reads_a_flow_once_and_refuses_a_changed_record(tmp_path, monkeypatch):
+    """Actors are reused from trial to trial: the second trial of a slot takes the records
+    the first opened, after checking that their sha256 still is the planned one."""
+    import uavflow.sweeps.spec as spec_module
+    from uavflow.errors import UavflowError
+    from uavflow.sweeps.ray_backend import _open_planned
+    from uavflow.sweeps.spec import open_flows
+
+    path = make_flow_file(tmp_path, frames=13)
+    planned = open_flows("synth", path, path)
+    want = {"train": planned.train.path, "eval": planned.eval.path,
+            "sha256": [planned.train.sha256, planned.eval.sha256]}
+    opened = []
+    monkeypatch.setattr(spec_module, "open_flows",
+                        lambda *a: opened.append(a) or open_flows(*a))
+    first = _open_planned("synth", want)
+    assert _open_planned("synth", want) is first and len(opened) == 1
+    path.write_bytes(path.read_bytes() + b"\0")
+    with pytest.raises(UavflowError, match="changed since the sweep was planned"):
+        _open_planned("synth", want)
+
+
 def test_without_ray_one_line_says_how_to_install_it(flow, tmp_path, monkeypatch, capsys):
     for key in ("RAY_USAGE_STATS_ENABLED", "RAY_AIR_NEW_OUTPUT", "RAY_DEDUP_LOGS",
                 "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS",

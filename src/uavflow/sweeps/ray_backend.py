@@ -126,22 +126,46 @@ def _node() -> dict[str, Any]:
     return {"node_id": node_id, "node_ip": ip}
 
 
+#: The flow records last opened in this worker process, by (name, paths, sha256): actors are
+#: reused from trial to trial (``reuse_actors``), so a slot reads a sweep's flow once.
+_FLOWS: dict[tuple[str, ...], Any] = {}
+
+
+def _open_planned(name: str, want: dict[str, Any]) -> Any:
+    """The sweep's flow ``name`` at the paths the driver resolved (every node must see the
+    files there), refused when a record's sha256 changed since the sweep was planned."""
+    from uavflow.io import sha256_file
+    from uavflow.sweeps.spec import open_flows
+
+    key = (name, want["train"], want["eval"], *want["sha256"])
+    flow = _FLOWS.pop(key, None)
+    if flow is None:
+        flow = open_flows(name, want["train"], want["eval"])
+        have = [flow.train.sha256, flow.eval.sha256]
+    else:  # opened by an earlier trial: hashing again is cheap, reading is not
+        have = [sha256_file(want["train"]), sha256_file(want["eval"])]
+    if have != want["sha256"]:
+        raise UavflowError(f"flow {name}: a record changed since the sweep was planned "
+                           f"(sha256 mismatch)")
+    _FLOWS.clear()  # one flow's records in memory at a time
+    _FLOWS[key] = flow
+    return flow
+
+
 def _trainable(config: dict[str, Any], plan: dict[str, Any]) -> None:
     """The Tune function trainable of one trial (``config["trial"]`` is its id)."""
     from ray import tune
 
-    from uavflow.sweeps.spec import Trial, open_flows, prepare_trial
+    from uavflow.sweeps.spec import Trial, prepare_trial
     from uavflow.sweeps.trial import run_trial
 
     trial = Trial(**plan["trials"][config["trial"]])
 
     def prepare() -> Any:
-        # The paths the driver resolved: every node must see the flow files there.
-        want = plan["flows"][trial.flow]
-        flow = open_flows(trial.flow, want["train"], want["eval"])
-        if [flow.train.sha256, flow.eval.sha256] != want["sha256"]:
-            raise UavflowError(f"trial {trial.id}: a flow record changed since the sweep was "
-                         f"planned (sha256 mismatch)")
+        try:
+            flow = _open_planned(trial.flow, plan["flows"][trial.flow])
+        except UavflowError as exc:
+            raise UavflowError(f"trial {trial.id}: {exc}") from None
         return prepare_trial(trial, flow)
 
     try:
@@ -231,7 +255,7 @@ def run_trials(plan: Any, trial_ids: list[str], argv: list[str], on_event: Event
         trainable,
         param_space={"trial": tune.grid_search(trial_ids)},
         tune_config=tune.TuneConfig(
-            max_concurrent_trials=max_concurrent, reuse_actors=False,
+            max_concurrent_trials=max_concurrent, reuse_actors=True,
             trial_name_creator=lambda t: t.config["trial"],
             trial_dirname_creator=lambda t: t.config["trial"]),
         run_config=tune.RunConfig(
