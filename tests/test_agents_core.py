@@ -87,9 +87,15 @@ def test_replay_buffer_wraps_and_round_trips():
     assert buf.obs[0, 0] == 2  # the 6th transition overwrote slot 0
     other = ReplayBuffer(5, 2, 1)
     other.load_state_dict(buf.state_dict())
-    rng1, rng2 = np.random.default_rng(3), np.random.default_rng(3)
-    for a, b in zip(buf.sample(rng1, 8), other.sample(rng2, 8), strict=True):
-        np.testing.assert_array_equal(a, b)
+    gen1, gen2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    rows = buf.sample(gen1, 8)
+    assert torch.equal(rows, other.sample(gen2, 8)) and rows.shape == (8, 2 + 2 + 1 + 2)
+    assert buf.obs[:, 1].tolist() == [2.0, 0.0, 1.0, 1.0, 2.0]
+    assert torch.equal(rows[:, 4], rows[:, 0])  # the action column of each sampled row
+    big = ReplayBuffer(4, 1, 1)  # a batch larger than the buffer keeps its last rows
+    big.add(np.arange(6.0)[:, None], np.zeros((6, 1)), np.arange(6.0), np.zeros((6, 1)),
+            np.zeros(6))
+    assert big.size == 4 and big.pos == 2 and big.reward.tolist() == [4.0, 5.0, 2.0, 3.0]
 
 
 def test_collector_drops_autoreset_steps_and_records_outcomes():

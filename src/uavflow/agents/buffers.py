@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from uavflow.agents.normalizer import as_numpy
 
@@ -36,40 +37,55 @@ def compute_gae(
 
 
 class ReplayBuffer:
-    """Ring buffer of transitions (raw observations; the agent normalises when sampling)."""
+    """Ring buffer of transitions (raw observations; the agent normalises when sampling).
+
+    One float32 tensor, a transition per row: ``[obs | next_obs | action | reward |
+    terminated]``, so a sample is one ``index_select``; :attr:`obs` etc. are column views.
+    """
+
+    _FIELDS = ("obs", "next_obs", "action", "reward", "terminated")
 
     def __init__(self, capacity: int, obs_dim: int, act_dim: int) -> None:
         self.capacity = capacity
-        self.obs = np.zeros((capacity, obs_dim), np.float32)
-        self.next_obs = np.zeros((capacity, obs_dim), np.float32)
-        self.action = np.zeros((capacity, act_dim), np.float32)
-        self.reward = np.zeros(capacity, np.float32)
-        self.terminated = np.zeros(capacity, np.float32)
+        widths = (obs_dim, obs_dim, act_dim, 1, 1)
+        # numpy's zeros are calloc'd: untouched pages of a large buffer cost nothing
+        self.data = torch.from_numpy(np.zeros((capacity, sum(widths)), np.float32))
+        at = np.cumsum((0, *widths))
+        for name, lo, hi in zip(self._FIELDS, at[:-1], at[1:], strict=True):
+            view = self.data[:, lo:hi]
+            setattr(self, name, view if hi - lo > 1 or name in ("obs", "next_obs", "action")
+                    else view[:, 0])
         self.pos = 0
         self.size = 0
 
     def add(self, obs, action, reward, next_obs, terminated) -> None:
         """Add a batch of transitions (first axis = transition)."""
         n = len(obs)
-        idx = (self.pos + np.arange(n)) % self.capacity
-        self.obs[idx] = obs
-        self.action[idx] = action
-        self.reward[idx] = reward
-        self.next_obs[idx] = next_obs
-        self.terminated[idx] = terminated
+        if n == 0:
+            return
+        rows = torch.from_numpy(np.concatenate([
+            np.asarray(obs, np.float32).reshape(n, -1),
+            np.asarray(next_obs, np.float32).reshape(n, -1),
+            np.asarray(action, np.float32).reshape(n, -1),
+            np.asarray(reward, np.float32).reshape(n, 1),
+            np.asarray(terminated, np.float32).reshape(n, 1)], 1))
+        if n > self.capacity:  # only the last `capacity` survive, as row by row
+            self.pos = (self.pos + n - self.capacity) % self.capacity
+            rows, n = rows[-self.capacity:], self.capacity
+        first = min(n, self.capacity - self.pos)
+        self.data[self.pos:self.pos + first] = rows[:first]
+        self.data[:n - first] = rows[first:]
         self.pos = int((self.pos + n) % self.capacity)
         self.size = int(min(self.size + n, self.capacity))
 
-    def sample(self, rng: np.random.Generator, batch_size: int) -> tuple[np.ndarray, ...]:
-        idx = rng.integers(0, self.size, batch_size)
-        return (self.obs[idx], self.action[idx], self.reward[idx], self.next_obs[idx],
-                self.terminated[idx])
-
-    _FIELDS = ("obs", "next_obs", "action", "reward", "terminated")
+    def sample(self, gen: torch.Generator, batch_size: int) -> torch.Tensor:
+        """``batch_size`` rows drawn uniformly with replacement, shape (batch, row width)."""
+        idx = torch.randint(0, self.size, (batch_size,), generator=gen)
+        return self.data.index_select(0, idx)
 
     def state_dict(self) -> dict:
         """The filled part only (in storage order) plus the write position."""
-        state = {name: getattr(self, name)[: self.size].copy() for name in self._FIELDS}
+        state = {name: getattr(self, name)[: self.size].clone() for name in self._FIELDS}
         state.update(pos=self.pos, size=self.size, capacity=self.capacity)
         return state
 
@@ -78,4 +94,4 @@ class ReplayBuffer:
             raise ValueError(f"replay capacity {state['capacity']} != {self.capacity}")
         self.size, self.pos = int(state["size"]), int(state["pos"])
         for name in self._FIELDS:
-            getattr(self, name)[: self.size] = as_numpy(state[name])
+            getattr(self, name)[: self.size] = torch.from_numpy(as_numpy(state[name]))

@@ -5,13 +5,24 @@ Actor: obs -> 256-128-64-32 ReLU -> 2, tanh (unit actions, scaled to the env's b
 Clipped double-Q targets with target-policy smoothing, delayed actor and target updates,
 Gaussian exploration noise, uniform random actions for the first ``learning_starts`` steps.
 Timeouts are not terminal: the target bootstraps from the true final obs.
+
+Speed (the update is GEMM-bound): every weight lives in one flat buffer (actor, then critics),
+with one flat gradient buffer and one flat target buffer, so Adam is one fused op per network
+and the target (polyak) update one ``lerp_``. The twin critics are one batched MLP (weights
+stacked as ``(2, out, in)``: one ``baddbmm`` per layer for both). Forward and backward are
+written out (:func:`mlp_forward`, :func:`mlp_backward`; the ReLU backward is autograd's own
+``threshold_backward``), which lets the actor step run Q1 only with the critic frozen: no Q2,
+no critic weight gradients. Replay, sampling (torch generator) and the observation
+normalisation of a batch are tensors; losses are summed as tensors, read once per iteration.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch
 from torch import nn
 
@@ -25,6 +36,10 @@ from uavflow.agents.buffers import ReplayBuffer
 from uavflow.agents.config import TD3Config
 from uavflow.agents.rollout import summarize
 
+#: Per layer: weight (c, out, in), bias (c, out), and the views the forward pass reads
+#: (weight transposed, bias (c, 1, out)), made once: they cost dispatcher time per update.
+Layers = list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]
+
 
 def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
     layers: list[nn.Module] = []
@@ -37,15 +52,84 @@ def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-class TwinCritic(nn.Module):
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> None:
-        super().__init__()
-        self.q1 = mlp([obs_dim + act_dim, *hidden, 1])
-        self.q2 = mlp([obs_dim + act_dim, *hidden, 1])
+def layer_shapes(sizes: list[int], copies: int) -> list[tuple[int, ...]]:
+    """Shapes of ``copies`` stacked MLPs' weights and biases, in flat-buffer order."""
+    shapes: list[tuple[int, ...]] = []
+    for i in range(len(sizes) - 1):
+        shapes += [(copies, sizes[i + 1], sizes[i]), (copies, sizes[i + 1])]
+    return shapes
 
-    def forward(self, obs: torch.Tensor, action: torch.Tensor):
-        x = torch.cat([obs, action], -1)
-        return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
+
+def carve(flat: torch.Tensor, shapes: list[tuple[int, ...]]) -> Layers:
+    """Views of ``flat`` (from its start) with ``shapes``, paired as weight and bias."""
+    views, at = [], 0
+    for shape in shapes:
+        n = math.prod(shape)
+        views.append(flat[at:at + n].view(shape))
+        at += n
+    return with_views(list(zip(views[::2], views[1::2], strict=True)))
+
+
+def with_views(pairs: list[tuple[torch.Tensor, torch.Tensor]]) -> Layers:
+    return [(w, b, w.transpose(1, 2), b.unsqueeze(1)) for w, b in pairs]
+
+
+def mlp_forward(layers: Layers, x: torch.Tensor) -> list[torch.Tensor]:
+    """Inputs of every layer then the (linear) output: ``x`` is ``(c, B, in)`` (an expanded
+    view is fine), ReLU between layers. The inputs are what :func:`mlp_backward` needs."""
+    acts = [x]
+    for i, (_, _, w_t, b_row) in enumerate(layers):
+        h = torch.baddbmm(b_row, acts[-1], w_t)
+        acts.append(h.relu_() if i < len(layers) - 1 else h)
+    return acts
+
+
+def mlp_backward(layers: Layers, acts: list[torch.Tensor], grad: torch.Tensor,
+                 grads: Layers | None, input_w: torch.Tensor | None = None
+                 ) -> torch.Tensor | None:
+    """Backpropagate ``grad`` (d loss / d output, ``(c, B, out)``) through :func:`mlp_forward`.
+
+    Weight and bias gradients are written into ``grads`` (None: the weights are frozen, only
+    the input gradient is wanted); returns d loss / d input, for the input columns whose
+    first-layer weights ``input_w`` (c, out, cols) are given (None: no input gradient)."""
+    threshold_backward = torch.ops.aten.threshold_backward
+    for i in range(len(layers) - 1, -1, -1):
+        if grads is not None:
+            torch.bmm(grad.transpose(1, 2), acts[i], out=grads[i][0])
+            torch.sum(grad, 1, out=grads[i][1])
+        if i > 0:
+            grad = threshold_backward(torch.bmm(grad, layers[i][0]), acts[i], 0)
+        elif input_w is not None:
+            return torch.bmm(grad, input_w)
+    return None
+
+
+class FlatAdam:
+    """Adam over one flat parameter tensor: one fused op per step (the kernel of
+    ``torch.optim.Adam(fused=True)``, without its per-step Python bookkeeping)."""
+
+    def __init__(self, param: torch.Tensor, grad: torch.Tensor, lr: float,
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+        self.param, self.grad, self.lr, self.betas, self.eps = param, grad, lr, betas, eps
+        self.exp_avg = torch.zeros_like(param)
+        self.exp_avg_sq = torch.zeros_like(param)
+        self.step_count = torch.zeros(())
+
+    def step(self) -> None:
+        self.step_count += 1
+        torch._fused_adam_([self.param], [self.grad], [self.exp_avg], [self.exp_avg_sq], [],
+                           [self.step_count], lr=self.lr, beta1=self.betas[0],
+                           beta2=self.betas[1], weight_decay=0.0, eps=self.eps, amsgrad=False,
+                           maximize=False)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {"step": self.step_count.clone(), "exp_avg": self.exp_avg.clone(),
+                "exp_avg_sq": self.exp_avg_sq.clone()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        self.step_count.copy_(state["step"])
+        self.exp_avg.copy_(state["exp_avg"])
+        self.exp_avg_sq.copy_(state["exp_avg_sq"])
 
 
 class TD3Agent(Agent):
@@ -55,15 +139,35 @@ class TD3Agent(Agent):
 
     def __init__(self, config: TD3Config, env: gym.vector.VectorEnv, seed: int) -> None:
         self._bind(config, env, seed)
-        with torch.random.fork_rng(devices=[]):
+        hidden = list(config.hidden)
+        actor_shapes = layer_shapes([self.obs_dim, *hidden, self.act_dim], 1)
+        critic_shapes = layer_shapes([self.obs_dim + self.act_dim, *hidden, 1], 2)
+        n_actor = sum(math.prod(s) for s in actor_shapes)
+        n_all = n_actor + sum(math.prod(s) for s in critic_shapes)
+        self.params, self.grads, self.target = (torch.zeros(n_all) for _ in range(3))
+        # actor then critics: slices of the flat buffers
+        self.a, self.c = self.params[:n_actor], self.params[n_actor:]
+        self.actor_layers = carve(self.a, actor_shapes)
+        self.critic_layers = carve(self.c, critic_shapes)
+        self.actor_grads = carve(self.grads[:n_actor], actor_shapes)
+        self.critic_grads = carve(self.grads[n_actor:], critic_shapes)
+        self.actor_target = carve(self.target[:n_actor], actor_shapes)
+        self.critic_target = carve(self.target[n_actor:], critic_shapes)
+        self.q1_layers = with_views([(w[:1], b[:1]) for w, b, *_ in self.critic_layers])
+        self.q1_action_w = self.q1_layers[0][0][:, :, self.obs_dim:]
+        with torch.random.fork_rng(devices=[]):  # the initial weights of nn.Linear, as before
             torch.manual_seed(seed)
-            self.actor = mlp([self.obs_dim, *config.hidden, self.act_dim], nn.Tanh())
-            self.critic = TwinCritic(self.obs_dim, self.act_dim, config.hidden)
-        self.actor_target = _frozen_copy(self.actor)
-        self.critic_target = _frozen_copy(self.critic)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.lr_actor, fused=True)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.lr_critic,
-                                           fused=True)
+            self.actor = mlp([self.obs_dim, *hidden, self.act_dim], nn.Tanh())
+            q1, q2 = (mlp([self.obs_dim + self.act_dim, *hidden, 1]) for _ in range(2))
+        _adopt(self.actor, self.actor_layers)
+        with torch.no_grad():
+            for (w, b, *_), l1, l2 in zip(self.critic_layers, _linears(q1), _linears(q2),
+                                      strict=True):
+                w.copy_(torch.stack([l1.weight, l2.weight]))
+                b.copy_(torch.stack([l1.bias, l2.bias]))
+        self.target.copy_(self.params)
+        self.actor_opt = FlatAdam(self.a, self.grads[:n_actor], config.lr_actor)
+        self.critic_opt = FlatAdam(self.c, self.grads[n_actor:], config.lr_critic)
         self.replay = ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim)
         self.updates = 0
         self.update_debt = 0.0
@@ -80,18 +184,19 @@ class TD3Agent(Agent):
         return Policy(self._policy_step, self.normalizer, self.scaler, self.config.reward_scale,
                       seed=seed)
 
+    @torch.no_grad()
     def train_iteration(self) -> dict[str, float]:
         cfg, n = self.config, self.config.num_envs
         obs = self.collector.reset(int(self.np_rng.integers(2**31 - 1)))
-        sums = {"critic_loss": 0.0, "actor_loss": 0.0, "q_mean": 0.0}
-        counts = {"critic": 0, "actor": 0}
+        critic_losses: list[torch.Tensor] = []
+        q_means: list[torch.Tensor] = []
+        actor_losses: list[torch.Tensor] = []
         for _ in range(cfg.iteration_steps // n):
             self.normalizer.update(obs)
             if self.env_steps < cfg.learning_starts:
                 unit = torch.rand((n, self.act_dim), generator=self.gen) * 2.0 - 1.0
             else:
-                with torch.no_grad():
-                    unit = self.actor(torch.from_numpy(self.normalizer(obs)))
+                unit = self.actor(torch.from_numpy(self.normalizer(obs)))
                 noise = torch.randn(unit.shape, generator=self.gen) * cfg.exploration_noise
                 unit = (unit + noise).clamp(-1.0, 1.0)
             unit_np = unit.numpy()
@@ -103,61 +208,77 @@ class TD3Agent(Agent):
             obs = res.obs
             if self.env_steps >= cfg.learning_starts and self.replay.size >= cfg.batch_size:
                 self.update_debt += n * cfg.updates_per_step
+                if self.update_debt >= 1.0:
+                    shift, scale = self._norm_constants()
                 while self.update_debt >= 1.0:
                     self.update_debt -= 1.0
-                    self._update(sums, counts)
+                    self._update(shift, scale, critic_losses, q_means, actor_losses)
         self.iteration += 1
         episodes = self.collector.pop_episodes()
         self.window.extend(episodes)
-        losses = {"critic_loss": sums["critic_loss"] / max(counts["critic"], 1),
-                  "q_mean": sums["q_mean"] / max(counts["critic"], 1),
-                  "actor_loss": sums["actor_loss"] / max(counts["actor"], 1),
-                  "updates": float(self.updates)}
+
+        def mean(values: list[torch.Tensor]) -> float:
+            return torch.stack(values).double().mean().item() if values else 0.0
+
+        losses = {"critic_loss": mean(critic_losses), "q_mean": mean(q_means),
+                  "actor_loss": mean(actor_losses), "updates": float(self.updates)}
         return {"iteration": self.iteration, "env_steps": self.env_steps,
                 **summarize(episodes, self.names), **self.window.stats(), **losses}
 
-    def _update(self, sums: dict[str, float], counts: dict[str, int]) -> None:
-        cfg = self.config
-        o, a, r, o2, term = self.replay.sample(self.np_rng, cfg.batch_size)
-        o, o2 = torch.from_numpy(self.normalizer(o)), torch.from_numpy(self.normalizer(o2))
-        a, r, term = torch.from_numpy(a), torch.from_numpy(r), torch.from_numpy(term)
-        with torch.no_grad():
-            noise = torch.randn(a.shape, generator=self.gen) * cfg.target_noise
-            a2 = (self.actor_target(o2) + noise.clamp(-cfg.target_noise_clip,
-                                                      cfg.target_noise_clip)).clamp(-1.0, 1.0)
-            q1_t, q2_t = self.critic_target(o2, a2)
-            target = r + cfg.gamma * (1.0 - term) * torch.min(q1_t, q2_t)
-        q1, q2 = self.critic(o, a)
-        critic_loss = ((q1 - target) ** 2).mean() + ((q2 - target) ** 2).mean()
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
+    def _norm_constants(self) -> tuple[torch.Tensor, torch.Tensor] | tuple[None, None]:
+        """(mean, std) of obs and next obs side by side, float64, as the normaliser's now."""
+        norm = self.normalizer
+        if not norm.enabled:
+            return None, None
+        mean, std = norm.mean, np.sqrt(norm.var + norm.eps)
+        return torch.from_numpy(np.concatenate([mean, mean])), torch.from_numpy(
+            np.concatenate([std, std]))
+
+    def _update(self, shift: torch.Tensor | None, scale: torch.Tensor | None,
+                critic_losses: list[torch.Tensor], q_means: list[torch.Tensor],
+                actor_losses: list[torch.Tensor]) -> None:
+        cfg, d, batch = self.config, self.obs_dim, self.config.batch_size
+        rows = self.replay.sample(self.gen, batch)
+        both = rows[:, :2 * d]
+        if shift is not None:  # the normaliser's float64 arithmetic, so acting sees the same
+            both = ((both.double() - shift) / scale).clamp_(
+                -self.normalizer.clip, self.normalizer.clip).float()
+        o, o2 = both[:, :d], both[:, d:]
+        a, r, term = rows[:, 2 * d:-2], rows[:, -2], rows[:, -1]
+        noise = torch.randn(a.shape, generator=self.gen) * cfg.target_noise
+        pi2 = mlp_forward(self.actor_target, o2.unsqueeze(0))[-1][0].tanh_()
+        a2 = (pi2 + noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)).clamp_(-1.0, 1.0)
+        q_t = mlp_forward(self.critic_target, torch.cat([o2, a2], 1).expand(2, -1, -1))[-1]
+        target = r + cfg.gamma * (1.0 - term) * torch.min(q_t[0, :, 0], q_t[1, :, 0])
+        acts = mlp_forward(self.critic_layers, torch.cat([o, a], 1).expand(2, -1, -1))
+        err = acts[-1] - target[:, None]  # (2, B, 1)
+        # loss = mean((q1 - y)^2) + mean((q2 - y)^2)
+        mlp_backward(self.critic_layers, acts, err * (2.0 / batch), self.critic_grads)
         self.critic_opt.step()
         self.updates += 1
-        sums["critic_loss"] += critic_loss.item()
-        sums["q_mean"] += q1.detach().mean().item()
-        counts["critic"] += 1
+        critic_losses.append(err.square().sum() / batch)
+        q_means.append(acts[-1][0].mean())
         if self.updates % cfg.policy_delay == 0:
-            q1_pi, _ = self.critic(o, self.actor(o))
-            actor_loss = -q1_pi.mean()
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
+            a_acts = mlp_forward(self.actor_layers, o.unsqueeze(0))
+            pi = a_acts[-1].tanh()
+            q_acts = mlp_forward(self.q1_layers, torch.cat([o.unsqueeze(0), pi], 2))
+            # loss = -mean(Q1(o, pi(o))): critic frozen, gradient to the action only
+            g_pi = mlp_backward(self.q1_layers, q_acts, torch.full_like(q_acts[-1], -1.0 / batch),
+                                None, self.q1_action_w)
+            mlp_backward(self.actor_layers, a_acts, g_pi * (1.0 - pi * pi), self.actor_grads)
             self.actor_opt.step()
-            with torch.no_grad():
-                for net, tgt in ((self.actor, self.actor_target),
-                                 (self.critic, self.critic_target)):
-                    torch._foreach_lerp_(list(tgt.parameters()), list(net.parameters()), cfg.tau)
-            sums["actor_loss"] += actor_loss.item()
-            counts["actor"] += 1
+            self.target.lerp_(self.params, cfg.tau)
+            actor_losses.append(-q_acts[-1].mean())
 
     def spaces(self) -> dict[str, Any]:
         return {"obs_dim": self.obs_dim, "act_low": self.scaler.low.tolist(),
                 "act_high": self.scaler.high.tolist()}
 
     def state_dict(self, replay: bool = True) -> dict[str, Any]:
-        state = {"algo": self.algo, "actor": self.actor.state_dict(),
-                 "critic": self.critic.state_dict(),
-                 "actor_target": self.actor_target.state_dict(),
-                 "critic_target": self.critic_target.state_dict(),
+        state = {"algo": self.algo, "actor": _clone(self.actor.state_dict()),
+                 "critic": _named(self.critic_layers),
+                 "actor_target": _named(self.actor_target, squeeze=True),
+                 "critic_target": _named(self.critic_target),
                  "actor_opt": self.actor_opt.state_dict(),
                  "critic_opt": self.critic_opt.state_dict(),
                  "normalizer": self.normalizer.state_dict(),
@@ -179,9 +300,19 @@ class TD3Agent(Agent):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state["algo"] != self.algo:
             raise ValueError(f"checkpoint is for {state['algo']}, not {self.algo}")
-        for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt",
-                     "critic_opt", "normalizer", "window"):
-            getattr(self, name).load_state_dict(state[name])
+        state = convert_old_state(state, self)
+        self.actor.load_state_dict(state["actor"])
+        with torch.no_grad():
+            for layers, named in ((self.critic_layers, state["critic"]),
+                                  (self.actor_target, state["actor_target"]),
+                                  (self.critic_target, state["critic_target"])):
+                for i, (w, b, *_) in enumerate(layers):
+                    w.copy_(named[f"{2 * i}.weight"].view_as(w))
+                    b.copy_(named[f"{2 * i}.bias"].view_as(b))
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.normalizer.load_state_dict(state["normalizer"])
+        self.window.load_state_dict(state["window"])
         load_rng_state(state["rng"], self.gen, self.np_rng)
         if "replay" in state:
             self.replay.load_state_dict(state["replay"])
@@ -189,10 +320,64 @@ class TD3Agent(Agent):
         self.updates, self.update_debt = int(state["updates"]), float(state["update_debt"])
 
 
-def _frozen_copy(net: nn.Module) -> nn.Module:
-    import copy
+def convert_old_state(state: dict[str, Any], agent: TD3Agent) -> dict[str, Any]:
+    """A full state of the pre-flat layout (critics ``q1.*``/``q2.*``, per-parameter Adam
+    states of ``torch.optim.Adam``) in the flat one; other states are returned as they are.
 
-    target = copy.deepcopy(net)
-    for p in target.parameters():
-        p.requires_grad_(False)
-    return target
+    The old optimiser listed parameters in ``nn.Module.parameters()`` order (actor: layer by
+    layer, weight then bias; critic: all of Q1 then all of Q2), which fixes the mapping."""
+    if "q1.0.weight" not in state["critic"]:
+        return state
+    n_layers = len(agent.critic_layers)
+
+    def stacked(q1: list[torch.Tensor], q2: list[torch.Tensor]) -> torch.Tensor:
+        return torch.cat([torch.stack([x, y]).reshape(-1) for x, y in zip(q1, q2, strict=True)])
+
+    def critic_flat(named: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {f"{2 * i}.{k}": torch.stack([named[f"q1.{2 * i}.{k}"], named[f"q2.{2 * i}.{k}"]])
+                for i in range(n_layers) for k in ("weight", "bias")}
+
+    def adam(opt: dict[str, Any], critic: bool) -> dict[str, torch.Tensor]:
+        per = [opt["state"][i] for i in sorted(opt["state"])]
+        out = {}
+        for key in ("exp_avg", "exp_avg_sq"):
+            tensors = [p[key] for p in per]
+            if critic:
+                half = len(tensors) // 2
+                out[key] = stacked(tensors[:half], tensors[half:])
+            else:
+                out[key] = torch.cat([t.reshape(-1) for t in tensors])
+        out["step"] = torch.as_tensor(per[0]["step"], dtype=torch.float32).reshape(())
+        return out
+
+    return {**state, "critic": critic_flat(state["critic"]),
+            "critic_target": critic_flat(state["critic_target"]),
+            "actor_opt": adam(state["actor_opt"], critic=False),
+            "critic_opt": adam(state["critic_opt"], critic=True)}
+
+
+def _linears(net: nn.Sequential) -> list[nn.Linear]:
+    return [m for m in net if isinstance(m, nn.Linear)]
+
+
+def _adopt(net: nn.Sequential, layers: Layers) -> None:
+    """Make ``net``'s Linear weights views of the flat buffer (initial values copied in), so
+    acting and ``state_dict`` see the trained weights."""
+    for lin, (w, b, *_) in zip(_linears(net), layers, strict=True):
+        w[0].copy_(lin.weight.detach())
+        b[0].copy_(lin.bias.detach())
+        lin.weight = nn.Parameter(w[0], requires_grad=False)
+        lin.bias = nn.Parameter(b[0], requires_grad=False)
+
+
+def _named(layers: Layers, squeeze: bool = False) -> dict[str, torch.Tensor]:
+    """``{"0.weight": ..., "0.bias": ...}`` copies (nn.Sequential's key names)."""
+    out = {}
+    for i, (w, b, *_) in enumerate(layers):
+        out[f"{2 * i}.weight"] = (w[0] if squeeze else w).clone()
+        out[f"{2 * i}.bias"] = (b[0] if squeeze else b).clone()
+    return out
+
+
+def _clone(named: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in named.items()}
