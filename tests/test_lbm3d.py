@@ -4,11 +4,29 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import xarray as xr
+from typer.testing import CliRunner
 
-from uavflow.errors import ConfigError
-from uavflow.flow.generate import build_solver, urban_config
+from uavflow.cli import app
+from uavflow.errors import ConfigError, FlowValidationError
+from uavflow.flow import generate
+from uavflow.flow.dataset import open_flow, open_flow3d, validate_flow
+from uavflow.flow.generate import CaseOptions, build_solver, regenerate, urban_config, write_case
 from uavflow.flow.lbm import EDGE, FLUID
-from uavflow.flow.lbm3d import CX, CY, CZ, MIRROR_Y, MIRROR_Z, OPP, D3Q19Channel, W, cell_kinds3d
+from uavflow.flow.lbm3d import (
+    CX,
+    CY,
+    CZ,
+    MIRROR_Y,
+    MIRROR_Z,
+    OPP,
+    PAPER_BOXES,
+    D3Q19Channel,
+    Urban3DConfig,
+    W,
+    cell_kinds3d,
+    urban3d_config,
+)
 
 
 def _extrude(a: np.ndarray, nz: int) -> np.ndarray:
@@ -130,3 +148,92 @@ def test_invalid_set_ups_are_config_errors() -> None:
         D3Q19Channel(np.zeros((5, 5, 5), bool), 0.6, flat, sides="open")
     with pytest.raises(ConfigError, match="3D"):
         D3Q19Channel(np.zeros((5, 5), bool), 0.6, flat)
+
+
+# -- the 3D record, its slice and the urban3d case ---------------------------------------
+
+
+def _tiny3d(**extra: str) -> CaseOptions:
+    return CaseOptions(resolution=8, spinup=0.5, frames=3, progress=False,
+                       extra={"output_resolution": "4", "slice_resolution": "8", "ramp": "0.2",
+                              **extra})
+
+
+@pytest.fixture(scope="module")
+def urban3d_files(tmp_path_factory) -> list:
+    return write_case("urban3d", tmp_path_factory.mktemp("u3d"), _tiny3d())
+
+
+def test_urban3d_writes_a_3d_record_and_its_centre_plane_slice(urban3d_files) -> None:
+    vol_path, slice_path = urban3d_files
+    assert (vol_path.name, slice_path.name) == ("urban3d.nc", "urban3d_slice.nc")
+    vol, cut = open_flow3d(vol_path), open_flow(slice_path)
+    assert vol.u.shape == (3, 17, 13, 25) and vol.u.dtype == np.float32
+    np.testing.assert_allclose(vol.obstacles[:, [0, 1, 4, 5]], np.array(PAPER_BOXES)[:, :4])
+    np.testing.assert_allclose(vol.obstacles[:, 3], [1.0, 0.5])
+    np.testing.assert_allclose(cut.obstacles, generate.PAPER_BUILDINGS)
+    solid = vol.solid.astype(bool)
+    assert solid.any() and all(np.all(a[:, solid] == 0) for a in (vol.u, vol.v, vol.w))
+    assert vol.v_max > 0.5  # the flow is on
+    # The slice is the 3D record's z = 0 plane, on a grid twice as fine.
+    k = int(np.flatnonzero(vol.z == 0.0)[0])
+    np.testing.assert_array_equal(cut.u[:, ::2, ::2], vol.u[:, k])
+    np.testing.assert_array_equal(cut.solid[::2, ::2], vol.solid[k])
+    with xr.open_dataset(vol_path) as ds:
+        assert ds.u.encoding["chunksizes"] == (1, 17, 13, 25) and ds.u.encoding["zlib"]
+        assert ds.sizes["bound"] == 6
+
+
+def test_urban3d_regenerates_bit_for_bit(urban3d_files, tmp_path) -> None:
+    again = regenerate(urban3d_files[0], tmp_path, progress=False)
+    assert np.array_equal(open_flow3d(again[0]).w, open_flow3d(urban3d_files[0]).w)
+    cfg = Urban3DConfig.from_json(open_flow3d(again[0]).attrs["generator_config"])
+    assert cfg == urban3d_config(_tiny3d())
+
+
+def test_bad_3d_records_are_refused_with_one_line(urban3d_files, tmp_path) -> None:
+    with xr.open_dataset(urban3d_files[0]) as ds:
+        good = ds.load()
+    assert validate_flow(good) == []
+    with pytest.raises(FlowValidationError, match="3D .* slice"):
+        open_flow(urban3d_files[0])
+    with pytest.raises(FlowValidationError, match="2D record"):
+        open_flow3d(urban3d_files[1])
+    nan = good.copy(deep=True)
+    nan["w"][1, 8, 6, 0] = np.nan
+    lost = good.copy(deep=True)
+    lost["solid"][:] = 0
+    cases = [(good.drop_vars("w"), "missing variable 'w'"),
+             (nan, "'w' has 1 NaN"),
+             (lost, "not solid"),
+             (good.transpose("time", "y", "z", "x", ...), "expected")]
+    for k, (bad, message) in enumerate(cases):
+        path = tmp_path / f"bad{k}.nc"
+        bad.to_netcdf(path)
+        with pytest.raises(FlowValidationError, match=message) as exc:
+            open_flow3d(path)
+        assert "\n" not in str(exc.value)
+
+
+def test_urban3d_config_is_checked_and_takes_options() -> None:
+    cfg = urban3d_config(CaseOptions(extra={"sides": "periodic", "span": "[-1, 1]",
+                                            "window_span": "[-1, 1]",
+                                            "boxes": "[[0, 1, -0.5, 0.5, 2]]"}))
+    assert cfg.sides == "periodic" and cfg.boxes == ((0.0, 1.0, -0.5, 0.5, 2.0),)
+    with pytest.raises(ConfigError, match="box"):
+        urban3d_config(CaseOptions(extra={"boxes": "[[1, 0, -0.5, 0.5, 1]]"}))
+    with pytest.raises(ConfigError, match="window_span"):
+        urban3d_config(CaseOptions(extra={"window_span": "[0.5, 1]"}))
+    with pytest.raises(ConfigError, match="boxes"):
+        urban3d_config(CaseOptions(extra={"rectangles": "[[0, 1, 0, 1]]"}))
+
+
+def test_cli_generates_urban3d(tmp_path) -> None:
+    res = CliRunner().invoke(app, ["flow", "generate", "-c", "urban3d", "--resolution", "8",
+                                   "--spinup", "0.2", "--frames", "2", "-O", "sides=periodic",
+                                   "-O", "output_resolution=2", "--out", str(tmp_path),
+                                   "--no-progress", "--json"])
+    assert res.exit_code == 0, res.output
+    vol = open_flow3d(tmp_path / "urban3d.nc")
+    assert vol.periodic_z and vol.nt == 2 and vol.z.size == 9
+    assert open_flow(tmp_path / "urban3d_slice.nc").nt == 2

@@ -141,12 +141,9 @@ class ChannelFlowConfig:
             unknown = set(raw) - names
             if unknown:
                 raise ConfigError(f"unknown generator config key(s): {sorted(unknown)}")
-            tuples = {"domain", "window"}
-            nested = {"rectangles", "circles", "records"}
-            for k in tuples & raw.keys():
-                raw[k] = tuple(raw[k])
-            for k in nested & raw.keys():
-                raw[k] = tuple(tuple(item) for item in raw[k])
+            for k, v in raw.items():  # JSON lists back to the (nested) tuples of the fields
+                if isinstance(v, list):
+                    raw[k] = _as_tuple(v, numeric=False)
             return cls(**raw)
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"invalid generator config: {exc}") from None
@@ -557,12 +554,21 @@ def regenerate(path: str | Path, out: str | Path, progress: bool = True) -> list
     """Recompute every record of the run that wrote the flow file ``path``."""
     with xr.open_dataset(Path(path), engine="netcdf4") as ds:
         text = ds.attrs.get("generator_config")
+        case = ds.attrs.get("generator_case")
     if not isinstance(text, str):
         raise UavflowError(f"{path} has no 'generator_config' attribute (not a generated record)")
-    cfg = ChannelFlowConfig.from_json(text)
+    records: Iterable[tuple[str, xr.Dataset]]
+    if case == "urban3d":
+        from uavflow.flow.lbm3d import Urban3DConfig, simulate_urban3d
+
+        cfg: ChannelFlowConfig = Urban3DConfig.from_json(text)
+        records = simulate_urban3d(cfg, progress=progress)  # type: ignore[arg-type]
+    else:
+        cfg = ChannelFlowConfig.from_json(text)
+        records = simulate_channel(cfg, progress=progress)
     out = Path(out)
     paths = []
-    for suffix, rec in simulate_channel(cfg, progress=progress):
+    for suffix, rec in records:
         paths.append(save_flow(rec, record_path(out, cfg.case, suffix, several=bool(suffix))))
     return paths
 
@@ -608,6 +614,15 @@ def urban(options: CaseOptions) -> Iterator[tuple[str, xr.Dataset]]:
 def cylinder(options: CaseOptions) -> Iterator[tuple[str, xr.Dataset]]:
     return simulate_channel(cylinder_config(options), progress=options.progress,
                             threads=options.threads, command=options.command)
+
+
+@register_case("urban3d", "The paper's two buildings as boxes in a 3D boundary layer (D3Q19): a "
+                         "3D record and its z = 0 slice in the 2D contract.")
+def urban3d(options: CaseOptions) -> Iterator[tuple[str, xr.Dataset]]:
+    from uavflow.flow.lbm3d import simulate_urban3d, urban3d_config
+
+    return simulate_urban3d(urban3d_config(options), progress=options.progress,
+                            command=options.command)
 
 
 # The Zermelo validation flows register their cases on import (after register_case exists).

@@ -15,14 +15,44 @@ per-cell ``tau0`` and a relaxation towards the inflow equilibrium). Spanwise sid
 
 One kernel, numba, serial (``parallel=False``): every cell is computed from the
 previous state only, so the result does not depend on the order of the loops.
+
+The second half is the 3D urban set-up (:class:`Urban3DConfig`,
+:func:`simulate_urban3d`): wall-mounted boxes on the ground in the 2D generator's
+channel (same units, inflow profile, sponge, ramp and frame clock), written as a 3D
+record and as the centre-plane (z = 0) slice in the 2D contract.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
 import numpy as np
+import xarray as xr
 from numba import njit
 
-from uavflow.errors import ConfigError
+from uavflow.errors import ConfigError, UavflowError
+from uavflow.flow.dataset import (
+    boxes_mask,
+    make_flow_dataset,
+    make_flow_dataset3d,
+    provenance,
+    shapes_mask,
+)
+from uavflow.flow.generate import (
+    GENERATOR_VERSION,
+    CaseOptions,
+    ChannelFlowConfig,
+    LatticeUnits,
+    _axis_weights,
+    _output_grid,
+    _Progress,
+    _ramp,
+    _Resampler,
+    inflow_profile,
+    sponge_fields,
+)
 from uavflow.flow.lbm import (
     EDGE,
     FLUID,
@@ -362,3 +392,209 @@ class D3Q19Channel:
             u[solid] = 0.0
             out.append(u)
         return out[0], out[1], out[2], out[3]
+
+
+# -- the 3D urban set-up ----------------------------------------------------------------
+
+#: The paper's two buildings as boxes (xmin, xmax, zmin, zmax, height). The paper gives
+#: no spanwise width; ours: 1 h for both, centred on z = 0.
+PAPER_BOXES = ((-0.25, 0.25, -0.5, 0.5, 1.0), (1.25, 1.75, -0.5, 0.5, 0.5))
+
+
+@dataclass(frozen=True)
+class Urban3DConfig(ChannelFlowConfig):
+    """A 3D channel with wall-mounted boxes: :class:`ChannelFlowConfig` plus the span.
+
+    ``span`` (zmin, zmax) is the lattice's spanwise extent, ``window_span`` the z range
+    of the 3D record; ``boxes`` the buildings (xmin, xmax, zmin, zmax, height) standing
+    on the ground; ``sides`` the spanwise boundaries. The 3D record is resampled at
+    ``output_resolution`` nodes per h, the z = 0 slice (2D contract) at
+    ``slice_resolution``. Rectangles and circles are 2D-only and must stay empty.
+    """
+
+    case: str = "urban3d"
+    title: str = "uavflow built-in 3D urban flow"
+    rectangles: tuple[tuple[float, float, float, float], ...] = ()
+    resolution: int = 16
+    output_resolution: int = 8
+    spinup: float = 20.0
+    records: tuple[tuple[str, int], ...] = (("", 300),)
+    span: tuple[float, float] = (-2.0, 2.0)
+    window_span: tuple[float, float] = (-2.0, 2.0)
+    boxes: tuple[tuple[float, float, float, float, float], ...] = PAPER_BOXES
+    sides: str = "free-slip"
+    slice_resolution: int = 16
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        z0, z1 = self.span
+        w0, w1 = self.window_span
+        checks = [
+            (len(self.span) == 2 and z0 < z1, "span must be (zmin, zmax) with zmin < zmax"),
+            (len(self.window_span) == 2 and z0 <= w0 <= 0.0 <= w1 <= z1 and w0 < w1,
+             "window_span must lie inside span and contain z = 0 (the slice)"),
+            (not self.rectangles and not self.circles,
+             "3D buildings are boxes: rectangles and circles must be empty"),
+            (self.sides in SIDES, f"sides must be one of {SIDES}"),
+            (self.slice_resolution >= 1, "slice resolution must be at least 1 node per h"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ConfigError(f"{msg} (got span={self.span}, window_span={self.window_span})")
+        for b in self.boxes:
+            if len(b) != 5 or not (b[0] < b[1] and b[2] < b[3] and b[4] > 0):
+                raise ConfigError(f"box {b} must be (xmin, xmax, zmin, zmax, height), min < max, "
+                                  "height > 0")
+
+    def boxes6(self) -> np.ndarray:
+        """The boxes as ``(n, 6)`` bounds xmin, xmax, ymin, ymax, zmin, zmax."""
+        y0 = self.domain[2]
+        return np.array([(x0, x1, y0, y0 + h, z0, z1) for x0, x1, z0, z1, h in self.boxes],
+                        dtype=np.float64).reshape(-1, 6)
+
+
+def build_solver3d(cfg: Urban3DConfig) -> tuple[D3Q19Channel, LatticeUnits]:
+    """The D3Q19 lattice of ``cfg`` at its initial state (as the 2D ``build_solver``)."""
+    lat = LatticeUnits.of(cfg)
+    nz = round((cfg.span[1] - cfg.span[0]) * cfg.resolution)
+    x0, _, y0, _ = cfg.domain
+    xc = x0 + (np.arange(lat.nx) + 0.5) * lat.dx
+    yc = y0 + (np.arange(lat.ny) + 0.5) * lat.dx
+    zc = cfg.span[0] + (np.arange(nz) + 0.5) * lat.dx
+    shape = (nz, lat.ny, lat.nx)
+    solid = boxes_mask(xc, yc, zc, cfg.boxes6())
+    tau, sponge = sponge_fields(cfg, lat, xc, shape)
+    u_in = lat.u * inflow_profile(cfg, yc)
+    solver = D3Q19Channel(solid, tau, (u_in, np.zeros_like(u_in)), smagorinsky=cfg.smagorinsky,
+                          sponge=sponge, top=cfg.top, sides=cfg.sides)
+    rng = np.random.default_rng(cfg.seed)
+    amp = cfg.perturbation * lat.u
+    ux = _ramp(0.0, cfg.ramp) * u_in[None, :, None] + amp * rng.standard_normal(shape)
+    solver.initialise(ux, amp * rng.standard_normal(shape), amp * rng.standard_normal(shape))
+    return solver, lat
+
+
+class _Resampler3D:
+    """Trilinear map from lattice cell centres onto output nodes: linear in z between the
+    lattice planes (ghost planes: mirrored at free-slip sides, with the spanwise velocity
+    reversed; wrapped when periodic), then the 2D generator's wall-aware map in (y, x)."""
+
+    def __init__(self, cfg: Urban3DConfig, lat: LatticeUnits, nz: int, x: np.ndarray,
+                 y: np.ndarray, z: np.ndarray) -> None:
+        self.plane = _Resampler(cfg, lat, x, y)
+        self.iz, self.wz = _axis_weights(z, cfg.span[0], lat.dx, nz)
+        self.periodic = cfg.sides == "periodic"
+
+    def __call__(self, a: np.ndarray, normal_y: bool, normal_z: bool) -> np.ndarray:
+        p = np.empty((a.shape[0] + 2, *a.shape[1:]))
+        p[1:-1] = a
+        if self.periodic:
+            p[0], p[-1] = a[-1], a[0]
+        else:
+            sign = -1.0 if normal_z else 1.0
+            p[0], p[-1] = sign * a[0], sign * a[-1]
+        return np.stack([self.plane((1 - w) * p[i] + w * p[i + 1], normal=normal_y)
+                         for i, w in zip(self.iz, self.wz, strict=True)])
+
+
+def simulate_urban3d(
+    cfg: Urban3DConfig, *, progress: bool = True, command: str | None = None,
+) -> Iterator[tuple[str, xr.Dataset]]:
+    """Run ``cfg``; for each of ``cfg.records`` yield the 3D record ``(suffix, ds)`` and then
+    its z = 0 slice in the 2D contract, ``(suffix + "_slice", ds)`` (``"slice"`` for an
+    empty suffix)."""
+    solver, lat = build_solver3d(cfg)
+    nz = solver.shape[0]
+    wx0, wx1, wy0, wy1 = cfg.window
+    x, y = _output_grid(cfg)
+    z = np.linspace(*cfg.window_span, round((cfg.window_span[1] - cfg.window_span[0])
+                                            * cfg.output_resolution) + 1)
+    xs, ys = _output_grid(cfg.with_(output_resolution=cfg.slice_resolution))
+    vol = _Resampler3D(cfg, lat, nz, x, y, z)
+    cut = _Resampler3D(cfg, lat, nz, xs, ys, np.zeros(1))
+    boxes = cfg.boxes6()
+    lo = np.array([wx0, wy0, cfg.window_span[0]])
+    hi = np.array([wx1, wy1, cfg.window_span[1]])
+    keep = np.all((boxes[:, 0::2] < hi) & (boxes[:, 1::2] > lo), axis=1)
+    boxes = boxes[keep]
+    boxes[:, 0::2] = np.clip(boxes[:, 0::2], lo, hi)
+    boxes[:, 1::2] = np.clip(boxes[:, 1::2], lo, hi)
+    solid = boxes_mask(x, y, z, boxes).astype(np.uint8)
+    rects = boxes[(boxes[:, 4] <= 0.0) & (boxes[:, 5] >= 0.0), :4]  # those the plane z = 0 cuts
+    solid_slice = shapes_mask(xs, ys, rects).astype(np.uint8)
+    total = sum(n for _, n in cfg.records)
+    t_end = lat.spinup_steps * lat.dt + (total - 1) * cfg.frame_dt
+
+    with _Progress(progress, cfg.case, t_end) as bar:
+        step = 0
+
+        def advance(n: int) -> None:
+            nonlocal step
+            for _ in range(n):
+                solver.step(1, _ramp(step * lat.dt, cfg.ramp))
+                step += 1
+                if step % lat.steps_per_frame == 0:
+                    bar.update(step * lat.dt)
+
+        advance(lat.spinup_steps)
+        frame = 0
+        for suffix, n in cfg.records:
+            u3 = np.empty((3, n, z.size, y.size, x.size), np.float32)
+            u2 = np.empty((3, n, ys.size, xs.size), np.float32)
+            for k in range(n):
+                if frame > 0:
+                    advance(lat.steps_per_frame)
+                _, *vel = solver.moments()
+                if not all(np.isfinite(a).all() for a in vel):
+                    raise UavflowError(
+                        f"the lattice-Boltzmann solver diverged at t = {step * lat.dt:.3f}: "
+                        f"lower the Reynolds number ({cfg.reynolds:g}) or raise the resolution "
+                        f"({cfg.resolution} cells per h)")
+                for c, (a, ny_, nz_) in enumerate(zip(vel, (False, True, False),
+                                                      (False, False, True), strict=True)):
+                    u3[c, k] = vol(a / lat.u, ny_, nz_)
+                    u2[c, k] = cut(a / lat.u, ny_, nz_)[0]
+                frame += 1
+            time = (frame - n) * cfg.frame_dt + cfg.frame_dt * np.arange(n)
+            meta = _meta(cfg, lat, nz, suffix, command)
+            record = make_flow_dataset3d(
+                x, y, z, time, *u3, solid, boxes, title=meta["title"], source=meta["source"],
+                reynolds_number=cfg.reynolds, periodic_z=cfg.sides == "periodic",
+                provenance_json=meta["provenance"], attrs=meta["attrs"])
+            del u3
+            yield suffix, record
+            del record
+            slice_suffix = f"{suffix}_slice" if suffix else "slice"
+            meta = _meta(cfg, lat, nz, slice_suffix, command)
+            yield slice_suffix, make_flow_dataset(
+                xs, ys, time, u2[0], u2[1], solid_slice, rects, title=meta["title"],
+                source=meta["source"] + ", its z = 0 centre-plane slice",
+                reynolds_number=cfg.reynolds, provenance_json=meta["provenance"],
+                extra_vars={"w": u2[2]}, attrs={**meta["attrs"], "slice_z": 0.0})
+
+
+def _meta(cfg: Urban3DConfig, lat: LatticeUnits, nz: int, suffix: str,
+          command: str | None) -> dict:
+    lattice = {"nx": lat.nx, "ny": lat.ny, "nz": nz, "dx": lat.dx, "dt": lat.dt,
+               "u_lattice": lat.u, "tau": lat.tau, "steps_per_frame": lat.steps_per_frame,
+               "spinup_steps": lat.spinup_steps, "mach": lat.u * math.sqrt(3.0)}
+    return {
+        "title": f"{cfg.title} ({suffix} record)" if suffix else cfg.title,
+        "source": (f"uavflow lattice-Boltzmann D3Q19 generator v{GENERATOR_VERSION} "
+                   "(regularised BGK + Smagorinsky)"),
+        "provenance": provenance(command=command,
+                                 generator=f"uavflow.flow.lbm3d v{GENERATOR_VERSION}",
+                                 generator_case=cfg.case, record=suffix, lattice=lattice),
+        "attrs": {"generator_config": cfg.to_json(), "generator_version": GENERATOR_VERSION,
+                  "generator_case": cfg.case, "record": suffix,
+                  "time_origin": "end of spin-up", "spinup": lat.spinup_steps * lat.dt},
+    }
+
+
+def urban3d_config(options: CaseOptions | None = None) -> Urban3DConfig:
+    """The default 3D urban flow (the paper's buildings as boxes), ``options`` applied."""
+    o = options or CaseOptions()
+    cfg = Urban3DConfig()
+    records = None if o.frames is None else tuple((s, o.frames) for s, _ in cfg.records)
+    return cfg.with_(reynolds=o.reynolds, resolution=o.resolution, spinup=o.spinup,
+                     frame_dt=o.dt, seed=o.seed, records=records).with_options(o.extra)

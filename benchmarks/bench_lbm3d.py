@@ -1,0 +1,192 @@
+"""Time the 3D (D3Q19) lattice-Boltzmann generator; write benchmarks/results/lbm3d.md.
+
+Parts (all by default; pick with --parts):
+
+- ``speed``: lattice updates per second of one time step on the default ``urban3d``
+  lattice (16 cells per h, the paper's two buildings as boxes, free-slip sides; and
+  the same with a periodic span), one core, several rounds (median); the cost of one
+  frame's output (moments, resampling onto the 3D record and the z = 0 slice); the
+  memory of the lattice. From these: the extrapolated time of the default 300-frame
+  record (spin-up included) against the issue's goal of 15 minutes on one core.
+- ``record``: ``uavflow flow generate -c urban3d`` as a user runs it, in a fresh
+  process, with ``--frames`` frames after ``--spinup`` (small by default): wall and CPU
+  time, peak RSS, file sizes.
+
+The machine is shared: every timing comes with the load average and CPU time next to
+wall time; the extrapolation uses CPU time (what the run takes on an idle core).
+
+    .venv/bin/python benchmarks/bench_lbm3d.py
+    .venv/bin/python benchmarks/bench_lbm3d.py --parts speed --rounds 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+GOAL_S = 15 * 60
+
+
+def load() -> str:
+    return "/".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def bench_speed(steps: int, rounds: int) -> dict:
+    from uavflow.flow.generate import LatticeUnits
+    from uavflow.flow.lbm3d import build_solver3d, simulate_urban3d, urban3d_config
+
+    cfg = urban3d_config()
+    rows = []
+    for sides in ("free-slip", "periodic"):
+        c = cfg.with_(sides=sides)
+        solver, lat = build_solver3d(c)
+        solver.step(2)  # compile / warm up
+        walls, cpus = [], []
+        before = load()
+        for _ in range(rounds):
+            w0, c0 = time.perf_counter(), time.process_time()
+            solver.step(steps)
+            walls.append(time.perf_counter() - w0)
+            cpus.append(time.process_time() - c0)
+        cells = int(np.prod(solver.shape))
+        rows.append({"sides": sides, "lattice": list(solver.shape), "cells": cells,
+                     "fluid_cells": int((~solver.solid).sum()), "steps": steps,
+                     "rounds": rounds, "mlups_wall": cells * steps / statistics.median(walls) / 1e6,
+                     "mlups_cpu": cells * steps / statistics.median(cpus) / 1e6,
+                     "lattice_mb": solver.nbytes / 2**20, "load_before": before,
+                     "load_after": load()})
+        print(f"{sides:9s} {solver.shape}: {rows[-1]['mlups_cpu']:.2f} MLUPS per CPU-second "
+              f"({rows[-1]['mlups_wall']:.2f} wall), lattice {rows[-1]['lattice_mb']:.0f} MB, "
+              f"load {before}")
+        del solver
+
+    # One frame's output: run a 3-frame record and time the frames after the first
+    # (each = steps_per_frame steps + the output), minus the steps.
+    lat = LatticeUnits.of(cfg)
+    probe = cfg.with_(spinup=0.0, ramp=0.0, records=(("", 4),))
+    c0 = time.process_time()
+    for _ in simulate_urban3d(probe, progress=False):
+        pass
+    total = time.process_time() - c0
+    cells = rows[0]["cells"]
+    step_cpu = cells / (rows[0]["mlups_cpu"] * 1e6)
+    output_cpu = max(0.0, (total - 3 * lat.steps_per_frame * step_cpu) / 4)
+    frames = sum(n for _, n in cfg.records)
+    n_steps = lat.spinup_steps + (frames - 1) * lat.steps_per_frame
+    predicted = n_steps * step_cpu + frames * output_cpu
+    nx = round((cfg.window[1] - cfg.window[0]) * cfg.output_resolution) + 1
+    ny = round((cfg.window[3] - cfg.window[2]) * cfg.output_resolution) + 1
+    nz = round((cfg.window_span[1] - cfg.window_span[0]) * cfg.output_resolution) + 1
+    record_mb = 3 * frames * nx * ny * nz * 4 / 2**20
+    extrap = {
+        "resolution": cfg.resolution, "span": cfg.span, "frames": frames,
+        "spinup": cfg.spinup, "steps": n_steps, "steps_per_frame": lat.steps_per_frame,
+        "step_cpu_s": step_cpu, "output_cpu_s_per_frame": output_cpu,
+        "predicted_cpu_s": predicted, "goal_s": GOAL_S, "meets_goal": predicted <= GOAL_S,
+        "record_grid": [nz, ny, nx], "record_frames_mb": record_mb,
+        "lattice_mb": rows[0]["lattice_mb"],
+    }
+    print(f"300-frame record at {cfg.resolution} cells per h: {n_steps} steps x "
+          f"{step_cpu * 1e3:.0f} ms + {frames} frames x {output_cpu * 1e3:.0f} ms output = "
+          f"{predicted / 60:.1f} min CPU (goal 15 min); lattice {rows[0]['lattice_mb']:.0f} MB, "
+          f"3D frames {record_mb:.0f} MB")
+    return {"rows": rows, "extrapolation": extrap}
+
+
+def bench_record(frames: int, spinup: float) -> dict:
+    out = Path(tempfile.mkdtemp(prefix="uavflow-bench3d-"))
+    cmd = [sys.executable, "-c", "from uavflow.cli import main; main()", "flow", "generate",
+           "-c", "urban3d", "--frames", str(frames), "--spinup", str(spinup), "--out", str(out),
+           "--no-progress", "--json"]
+    before = load()
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    w0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - w0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise SystemExit(f"generation failed:\n{proc.stderr}")
+    paths = [Path(p) for p in json.loads(proc.stdout)["paths"]]
+    facts = {"command": " ".join(["uavflow", *cmd[3:]]), "frames": frames, "spinup": spinup,
+             "wall_s": wall, "cpu_s": (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime),
+             "peak_rss_mb": r1.ru_maxrss / 1024, "load_before": before, "load_after": load(),
+             "files": {p.name: p.stat().st_size / 2**20 for p in paths}}
+    print(f"urban3d record, {frames} frames after {spinup} h/U: {wall:.0f} s wall, "
+          f"{facts['cpu_s']:.0f} s CPU, peak RSS {facts['peak_rss_mb']:.0f} MB, files "
+          f"{facts['files']}")
+    return facts
+
+
+def write_markdown(facts: dict) -> None:
+    lines = ["# 3D lattice-Boltzmann generator (D3Q19): speed and memory", "",
+             f"Written by `benchmarks/bench_lbm3d.py` on {facts['host']} ({facts['cpus']} CPUs, "
+             "shared: timings are noisy, the load average is given; per-CPU-second figures "
+             "are what an idle core does). Re-run: `.venv/bin/python benchmarks/bench_lbm3d.py`.",
+             ""]
+    if "speed" in facts:
+        s = facts["speed"]
+        lines += ["## One time step, default `urban3d` lattice (one core, serial kernel)", "",
+                  "| sides | lattice (z, y, x) | cells | MLUPS per CPU-second | MLUPS (wall) | "
+                  "lattice memory | load before -> after |", "|---|---|---|---|---|---|---|"]
+        for r in s["rows"]:
+            lines.append(f"| {r['sides']} | {tuple(r['lattice'])} | {r['cells']} | "
+                         f"{r['mlups_cpu']:.2f} | {r['mlups_wall']:.2f} | "
+                         f"{r['lattice_mb']:.0f} MB | {r['load_before']} -> {r['load_after']} |")
+        e = s["extrapolation"]
+        lines += ["", "## The issue's goal: a 300-frame record at 16 cells per h in 15 min", "",
+                  f"- {e['steps']} steps ({e['spinup']:g} h/U spin-up + {e['frames'] - 1} x "
+                  f"{e['steps_per_frame']} steps between frames) x {e['step_cpu_s'] * 1e3:.0f} ms "
+                  f"+ {e['frames']} frames x {e['output_cpu_s_per_frame'] * 1e3:.0f} ms of output "
+                  f"= **{e['predicted_cpu_s'] / 60:.1f} min** on one core "
+                  f"({'meets' if e['meets_goal'] else 'misses'} the 15 min goal)",
+                  f"- memory: lattice {e['lattice_mb']:.0f} MB (two copies of 19 float64 "
+                  f"populations + per-cell tau, sponge, kind); the 3D record's frames "
+                  f"{e['record_frames_mb']:.0f} MB (u, v, w float32 on {tuple(e['record_grid'])} "
+                  "nodes), held twice while the record is assembled", ""]
+    if "record" in facts:
+        r = facts["record"]
+        lines += ["## `uavflow flow generate -c urban3d` end to end", "",
+                  f"Command: `{r['command']}`", "",
+                  f"- wall {r['wall_s']:.0f} s, CPU {r['cpu_s']:.0f} s, peak RSS "
+                  f"**{r['peak_rss_mb']:.0f} MB**, load {r['load_before']} -> {r['load_after']}",
+                  "- files: " + ", ".join(f"{k} {v:.1f} MB" for k, v in r["files"].items()), ""]
+    (RESULTS / "lbm3d.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / "lbm3d.json").write_text(json.dumps(facts, indent=2, default=str) + "\n")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", nargs="+", default=["speed", "record"],
+                    choices=["speed", "record"])
+    ap.add_argument("--steps", type=int, default=20, help="steps per timed round (speed)")
+    ap.add_argument("--rounds", type=int, default=3, help="timed rounds, median (speed)")
+    ap.add_argument("--frames", type=int, default=10, help="frames of the record part")
+    ap.add_argument("--spinup", type=float, default=1.0, help="spin-up of the record part")
+    args = ap.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    previous = RESULTS / "lbm3d.json"
+    facts: dict = json.loads(previous.read_text()) if previous.exists() else {}
+    facts.update({"host": os.uname().nodename, "cpus": os.cpu_count()})
+    if "speed" in args.parts:
+        facts["speed"] = bench_speed(args.steps, args.rounds)
+    if "record" in args.parts:
+        facts["record"] = bench_record(args.frames, args.spinup)
+    write_markdown(facts)
+    print(f"wrote {RESULTS / 'lbm3d.md'}")
+
+
+if __name__ == "__main__":
+    main()
