@@ -1,12 +1,19 @@
-"""The LSTM recurrence over masked chunks, forward and backward, compiled with numba.
+"""The PPO+LSTM network's forward and backward, fused: torch matrix products, numba elementwise.
 
 PPO+LSTM trains on chunks of up to 80 steps whose recurrent state is zeroed where an episode
-starts. Unrolled step by step with autograd, each of the ~30 tiny tensor ops per step costs
-more in dispatch than in arithmetic (16 hidden units). These loops do the same arithmetic
-with the chunk (batch) index innermost and contiguous, so the compiler vectorises across
-chunks; the weight gradient is one matrix product afterwards. Gate order i, f, g, o and the
-formulas are torch's, so results equal ``nn.LSTMCell`` up to rounding (a test checks values
-and gradients against autograd in float64).
+starts. Unrolled with autograd, each of the ~30 tiny tensor ops per step costs more in
+dispatch than in arithmetic (16 hidden units), and so does the autograd graph of the trunk,
+the heads and their layout copies. Here every activation is laid out feature-major,
+``(features, L * B)`` with the chunk (batch) index innermost and contiguous: each layer is one
+``torch.mm`` and everything between the products (bias, tanh, the recurrence, softplus) is
+one numba loop that the compiler vectorises across chunks. The backward pass is written out
+by hand and returns every parameter's gradient at once; the PPO loss stays in torch.
+
+Activations: in float32, ``tanh`` is a rational approximation (Eigen's, max abs error
+3.4e-7 against float64 tanh, vs 1.0e-7 for libm's tanhf) and ``sigmoid(x) = (1 +
+tanh(x / 2)) / 2``; unlike libm calls they vectorise (0.5 vs 17 ns an element here). In
+float64 both are libm's, so a float64 run checks the recurrence and its gradient exactly.
+Gate order i, f, g, o and the formulas are torch's.
 """
 
 from __future__ import annotations
@@ -16,119 +23,250 @@ import math
 import numba as nb
 import numpy as np
 import torch
+from numba.core import types
+from numba.extending import overload
+
+_F32 = np.float32
+_TANH_CLAMP = _F32(7.90531110763549805)
+#: Eigen's generic_fast_tanh_float: odd numerator (x^1..x^13), even denominator (x^0..x^6).
+_ALPHA = tuple(_F32(a) for a in (-2.76076847742355e-16, 2.00018790482477e-13,
+                                 -8.60467152213735e-11, 5.12229709037114e-08,
+                                 1.48572235717979e-05, 6.37261928875436e-04,
+                                 4.89352455891786e-03))
+_BETA = tuple(_F32(b) for b in (1.19825839466702e-06, 1.18534705686654e-04,
+                                2.26843463243900e-03, 4.89352518554385e-03))
 
 
-@nb.njit(cache=True)
-def _forward(x, h, c, keep, w, hs, tcs, acts, hps, cps):  # pragma: no cover - compiled
-    """x (L, 4H, B); h, c (H, B) initial states, updated in place to the final ones;
-    keep (L, B); w (4H, H). Writes the (L, ., B) outputs."""
-    n_t, n_g, n_b = x.shape
+def _tanh(x):  # pragma: no cover - replaced by the overload inside compiled code
+    return math.tanh(x)
+
+
+def _sigmoid(x):  # pragma: no cover - replaced by the overload inside compiled code
+    return 1.0 / (1.0 + math.exp(-x))
+
+
+@overload(_tanh, inline="always")
+def _tanh_impl(x):
+    if x == types.float32:
+        a0, a1, a2, a3, a4, a5, a6 = _ALPHA
+        b0, b1, b2, b3 = _BETA
+        lim = _TANH_CLAMP
+
+        def fast(x):
+            x = min(max(x, -lim), lim)
+            x2 = x * x
+            p = ((((((a0 * x2 + a1) * x2 + a2) * x2 + a3) * x2 + a4) * x2 + a5) * x2 + a6) * x
+            q = ((b0 * x2 + b1) * x2 + b2) * x2 + b3
+            return p / q
+        return fast
+    return lambda x: math.tanh(x)
+
+
+@overload(_sigmoid, inline="always")
+def _sigmoid_impl(x):
+    if x == types.float32:
+        half = _F32(0.5)
+        return lambda x: half * _tanh(half * x) + half
+    return lambda x: 1.0 / (1.0 + math.exp(-x))
+
+
+_JIT = {"cache": True, "error_model": "numpy"}  # numpy's error model: no zero-division checks
+
+
+@nb.njit(**_JIT)
+def _bias_tanh(z, b):  # pragma: no cover - compiled
+    """z (R, N) <- tanh(z + b[:, None]), in place."""
+    for r in range(z.shape[0]):
+        br = b[r]
+        for n in range(z.shape[1]):
+            z[r, n] = _tanh(z[r, n] + br)
+
+
+@nb.njit(**_JIT)
+def _tanh_grad(d, a):  # pragma: no cover - compiled
+    """d (R, N) <- d * (1 - a^2), in place: back through a = tanh(z)."""
+    for r in range(d.shape[0]):
+        for n in range(d.shape[1]):
+            d[r, n] = d[r, n] * (np.float32(1) - a[r, n] * a[r, n])
+
+
+@nb.njit(**_JIT)
+def _forward(x, bias, h, c, keep, w, hs, tcs, acts, hps, cps):  # pragma: no cover - compiled
+    """The recurrence over L steps of B chunks.
+
+    x (4H, L, B) input projections without bias; bias (4H,); h, c (H, B) initial states,
+    updated in place to the final ones; keep (L, B) is 0 where the state is zeroed before the
+    step; w (4H, H). Writes hs (H, L, B) and what the backward pass needs: tcs = tanh(c),
+    acts (4H, L, B) the gates, hps/cps (H, L, B) the (masked) states entering each step."""
+    n_g, n_t, n_b = x.shape
     n_h = n_g // 4
     acc = np.empty(n_b, x.dtype)
     for t in range(n_t):
         for j in range(n_h):
             for b in range(n_b):
-                hps[t, j, b] = h[j, b] * keep[t, b]
-                cps[t, j, b] = c[j, b] * keep[t, b]
+                hps[j, t, b] = h[j, b] * keep[t, b]
+                cps[j, t, b] = c[j, b] * keep[t, b]
         for r in range(n_g):
+            br = bias[r]
             for b in range(n_b):
-                acc[b] = x[t, r, b]
+                acc[b] = x[r, t, b] + br
             for j in range(n_h):
                 wv = w[r, j]
                 for b in range(n_b):
-                    acc[b] += wv * hps[t, j, b]
+                    acc[b] += wv * hps[j, t, b]
             if 2 * n_h <= r < 3 * n_h:
                 for b in range(n_b):
-                    acts[t, r, b] = math.tanh(acc[b])
+                    acts[r, t, b] = _tanh(acc[b])
             else:
                 for b in range(n_b):
-                    acts[t, r, b] = 1.0 / (1.0 + math.exp(-acc[b]))
+                    acts[r, t, b] = _sigmoid(acc[b])
         for j in range(n_h):
             for b in range(n_b):
-                cj = acts[t, n_h + j, b] * cps[t, j, b] + acts[t, j, b] * acts[t, 2 * n_h + j, b]
+                cj = acts[n_h + j, t, b] * cps[j, t, b] + acts[j, t, b] * acts[2 * n_h + j, t, b]
                 c[j, b] = cj
-                tc = math.tanh(cj)
-                tcs[t, j, b] = tc
-                h[j, b] = acts[t, 3 * n_h + j, b] * tc
-                hs[t, j, b] = h[j, b]
+                tc = _tanh(cj)
+                tcs[j, t, b] = tc
+                h[j, b] = acts[3 * n_h + j, t, b] * tc
+                hs[j, t, b] = h[j, b]
 
 
-@nb.njit(cache=True)
+@nb.njit(**_JIT)
 def _backward(dhs, keep, w, tcs, acts, cps, dg, dh, dc):  # pragma: no cover - compiled
-    """dhs (L, H, B) -> dg (L, 4H, B) (= d xproj); dh, dc (H, B) end as d h0, d c0."""
-    n_t, n_h, n_b = dhs.shape
+    """dhs (H, L, B) -> dg (4H, L, B) (= d of the input projections); dh, dc (H, B) end as
+    d h0, d c0."""
+    n_h, n_t, n_b = dhs.shape
     n_g = 4 * n_h
-    dh[:] = 0.0
-    dc[:] = 0.0
+    one = np.float32(1)  # float32 stays float32 (a float64 literal would promote)
+    dh[:] = 0
+    dc[:] = 0
     acc = np.empty(n_b, dhs.dtype)
     for t in range(n_t - 1, -1, -1):
         for j in range(n_h):
             for b in range(n_b):
-                i = acts[t, j, b]
-                f = acts[t, n_h + j, b]
-                g = acts[t, 2 * n_h + j, b]
-                o = acts[t, 3 * n_h + j, b]
-                tc = tcs[t, j, b]
-                dhj = dh[j, b] + dhs[t, j, b]
-                dg[t, 3 * n_h + j, b] = dhj * tc * o * (1.0 - o)
-                dcj = dc[j, b] + dhj * o * (1.0 - tc * tc)
-                dg[t, j, b] = dcj * g * i * (1.0 - i)
-                dg[t, n_h + j, b] = dcj * cps[t, j, b] * f * (1.0 - f)
-                dg[t, 2 * n_h + j, b] = dcj * i * (1.0 - g * g)
+                i = acts[j, t, b]
+                f = acts[n_h + j, t, b]
+                g = acts[2 * n_h + j, t, b]
+                og = acts[3 * n_h + j, t, b]
+                tc = tcs[j, t, b]
+                dhj = dh[j, b] + dhs[j, t, b]
+                dg[3 * n_h + j, t, b] = dhj * tc * og * (one - og)
+                dcj = dc[j, b] + dhj * og * (one - tc * tc)
+                dg[j, t, b] = dcj * g * i * (one - i)
+                dg[n_h + j, t, b] = dcj * cps[j, t, b] * f * (one - f)
+                dg[2 * n_h + j, t, b] = dcj * i * (one - g * g)
                 dc[j, b] = dcj * f * keep[t, b]
         for j in range(n_h):
             for b in range(n_b):
-                acc[b] = 0.0
+                acc[b] = 0
             for r in range(n_g):
                 wv = w[r, j]
                 for b in range(n_b):
-                    acc[b] += wv * dg[t, r, b]
+                    acc[b] += wv * dg[r, t, b]
             for b in range(n_b):
                 dh[j, b] = acc[b] * keep[t, b]
 
 
-def _lbt(a: torch.Tensor) -> np.ndarray:
-    """(B, L, K) tensor -> contiguous (L, K, B) array."""
-    return a.detach().permute(1, 2, 0).contiguous().numpy()
+@nb.njit(**_JIT)
+def _heads_forward(out, bias, min_std, mean, pre_std, std, value):  # pragma: no cover
+    """out (2A+1, L*B) head products without bias -> mean, std (B, L, A), value (B, L);
+    pre_std (A, L*B) keeps the softplus inputs. Softplus as torch's (linear above 20)."""
+    n_b, n_t, n_act = mean.shape
+    bv = bias[2 * n_act]
+    for t in range(n_t):
+        for b in range(n_b):
+            col = t * n_b + b
+            for k in range(n_act):
+                mean[b, t, k] = out[k, col] + bias[k]
+                z = out[n_act + k, col] + bias[n_act + k]
+                pre_std[k, col] = z
+                std[b, t, k] = (z if z > 20 else math.log1p(math.exp(z))) + min_std
+            value[b, t] = out[2 * n_act, col] + bv
 
 
-def _run_forward(xproj, h0, c0, keep, w_hh):
-    n_b, n_t, n_g = xproj.shape
-    x = _lbt(xproj)
-    w = w_hh.detach().contiguous().numpy()
-    k = keep.detach().to(xproj.dtype).t().contiguous().numpy()
-    hs = np.empty((n_t, n_g // 4, n_b), x.dtype)
-    tcs, hps, cps = np.empty_like(hs), np.empty_like(hs), np.empty_like(hs)
-    acts = np.empty_like(x)
-    h = h0.detach().t().contiguous().numpy().copy()
-    c = c0.detach().t().contiguous().numpy().copy()
-    _forward(x, h, c, k, w, hs, tcs, acts, hps, cps)
-    return hs, h, c, (k, w, tcs, acts, hps, cps)
+@nb.njit(**_JIT)
+def _heads_backward(dmean, dstd, dvalue, pre_std, dout):  # pragma: no cover - compiled
+    """Gradients of mean, std (B, L, A) and value (B, L) -> dout (2A+1, L*B), the gradient
+    of the head products."""
+    n_b, n_t, n_act = dmean.shape
+    for t in range(n_t):
+        for b in range(n_b):
+            col = t * n_b + b
+            for k in range(n_act):
+                dout[k, col] = dmean[b, t, k]
+                dout[n_act + k, col] = dstd[b, t, k] / (1 + math.exp(-pre_std[k, col]))
+            dout[2 * n_act, col] = dvalue[b, t]
+
+
+@nb.njit(**_JIT)
+def gather_chunks(src, idx, dst):  # pragma: no cover - compiled
+    """dst[f, t * B + j] = src[f, t, idx[j]]: chunks ``idx`` of a (F, L, C) array, laid out
+    for the network (B = len(idx))."""
+    n_f, n_t, _n_c = src.shape
+    n_b = idx.shape[0]
+    for f in range(n_f):
+        for t in range(n_t):
+            for j in range(n_b):
+                dst[f, t * n_b + j] = src[f, t, idx[j]]
+
+
+def _np(t: torch.Tensor) -> np.ndarray:
+    return t.detach().numpy()
+
+
+def lstm_forward(xproj_fm: torch.Tensor, bias: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor,
+                 keep: torch.Tensor, w_hh: torch.Tensor, hs: torch.Tensor | None = None):
+    """Run :func:`_forward` on feature-major tensors: xproj_fm (4H, L*B), h0, c0 (H, B),
+    keep (L, B). Returns hs (H, L*B) (written into ``hs`` if given, a contiguous tensor),
+    the final (h, c) (H, B) and what :func:`lstm_backward` needs."""
+    n_g, n = xproj_fm.shape
+    n_t, n_b = keep.shape
+    if hs is None:
+        hs = torch.empty(n_g // 4, n, dtype=xproj_fm.dtype)
+    x = _np(xproj_fm).reshape(n_g, n_t, n_b)
+    tcs, hps, cps = (np.empty((n_g // 4, n_t, n_b), x.dtype) for _ in range(3))
+    acts = np.empty(x.shape, x.dtype)
+    h, c = _np(h0).copy(), _np(c0).copy()
+    k, w = _np(keep.to(xproj_fm.dtype)), _np(w_hh)
+    _forward(x, _np(bias), h, c, k, w, _np(hs).reshape(tcs.shape), tcs, acts, hps, cps)
+    return hs, torch.from_numpy(h), torch.from_numpy(c), (k, w, tcs, acts, hps, cps)
+
+
+def lstm_backward(dhs_fm: np.ndarray, saved) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """d hs (H, L*B) -> (d xproj (4H, L*B), d h0, d c0 (H, B))."""
+    k, w, tcs, acts, _hps, cps = saved
+    dg = np.empty_like(acts)
+    dh0, dc0 = np.empty(tcs.shape[::2], acts.dtype), np.empty(tcs.shape[::2], acts.dtype)
+    d = np.ascontiguousarray(dhs_fm).reshape(tcs.shape)
+    _backward(d, k, w, tcs, acts, cps, dg, dh0, dc0)
+    return dg.reshape(dg.shape[0], -1), dh0, dc0
 
 
 class _MaskedLSTM(torch.autograd.Function):
     @staticmethod
     def forward(ctx, xproj, h0, c0, keep, w_hh):
-        hs, _h, _c, ctx.saved = _run_forward(xproj, h0, c0, keep, w_hh)
-        return torch.from_numpy(hs).permute(2, 0, 1)
+        n_b, n_t, n_g = xproj.shape
+        x = xproj.detach().permute(2, 1, 0).reshape(n_g, n_t * n_b).contiguous()
+        hs, _h, _c, ctx.saved = lstm_forward(x, torch.zeros(n_g, dtype=x.dtype),
+                                             h0.detach().t().contiguous(),
+                                             c0.detach().t().contiguous(),
+                                             keep.detach().t().contiguous(), w_hh.detach())
+        ctx.shape = (n_b, n_t, n_g)
+        return hs.reshape(-1, n_t, n_b).permute(2, 1, 0)
 
     @staticmethod
     def backward(ctx, dhs):
-        k, w, tcs, acts, hps, cps = ctx.saved
-        d = _lbt(dhs)
-        n_t, n_h, n_b = d.shape
-        dg = np.empty_like(acts)
-        dh0, dc0 = np.empty((n_h, n_b), d.dtype), np.empty((n_h, n_b), d.dtype)
-        _backward(d, k, w, tcs, acts, cps, dg, dh0, dc0)
-        dg_t, hp_t = torch.from_numpy(dg), torch.from_numpy(hps)
-        dw = torch.einsum("tgb,thb->gh", dg_t, hp_t)
-        return (dg_t.permute(2, 0, 1), torch.from_numpy(dh0).t(), torch.from_numpy(dc0).t(),
-                None, dw)
+        n_b, n_t, n_g = ctx.shape
+        d = dhs.permute(2, 1, 0).reshape(n_g // 4, n_t * n_b).contiguous().numpy()
+        dg, dh0, dc0 = lstm_backward(d, ctx.saved)
+        hps = ctx.saved[4].reshape(n_g // 4, -1)
+        dw = torch.from_numpy(dg) @ torch.from_numpy(hps).t()
+        dx = torch.from_numpy(dg).reshape(n_g, n_t, n_b).permute(2, 1, 0)
+        return dx, torch.from_numpy(dh0).t(), torch.from_numpy(dc0).t(), None, dw
 
 
 def masked_lstm(xproj: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torch.Tensor,
                 w_hh: torch.Tensor) -> torch.Tensor:
-    """Hidden states (B, L, H) of an LSTM over chunks.
+    """Hidden states (B, L, H) of the LSTM alone over chunks (the kernel the network uses).
 
     ``xproj`` (B, L, 4H) is the projected input ``x W_ih^T + b_ih + b_hh``; ``h0, c0`` (B, H)
     the chunks' initial states; ``keep`` (B, L) is 0 where the state is zeroed before the step
@@ -140,8 +278,88 @@ def masked_lstm(xproj: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: t
 
 def lstm_steps(xproj: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torch.Tensor,
                w_hh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Like :func:`masked_lstm` without gradients, also returning the final (h, c) (B, H):
-    the rollout's one-step update uses the same arithmetic as training."""
-    hs, h, c, _saved = _run_forward(xproj, h0, c0, keep, w_hh)
-    return (torch.from_numpy(hs).permute(2, 0, 1), torch.from_numpy(h).t(),
-            torch.from_numpy(c).t())
+    """Like :func:`masked_lstm` without gradients, also returning the final (h, c) (B, H)."""
+    n_b, n_t, n_g = xproj.shape
+    x = xproj.detach().permute(2, 1, 0).reshape(n_g, n_t * n_b).contiguous()
+    hs, h, c, _saved = lstm_forward(x, torch.zeros(n_g, dtype=x.dtype), h0.t().contiguous(),
+                                    c0.t().contiguous(), keep.t().contiguous(), w_hh)
+    return hs.reshape(-1, n_t, n_b).permute(2, 1, 0), h.t(), c.t()
+
+
+def net_forward(obs: torch.Tensor, xin: torch.Tensor, keep: torch.Tensor, h0: torch.Tensor,
+                c0: torch.Tensor, skip: bool, min_std: float, params) -> tuple:
+    """The network's forward pass without autograd (see :class:`FusedNet` for the layout):
+    mean, std, value, h, c and what the backward pass needs."""
+    w1, b1, w2, b2, w_ih, b_ih, b_hh, w_hh, wm, bm, ws, bs, wv, bv = (p.detach() for p in params)
+    n_f, n_b, n_h = w2.shape[0], keep.shape[1], w_hh.shape[1]
+    n_act, n, dt = wm.shape[0], obs.shape[1], obs.dtype
+    a1 = torch.mm(w1, obs)
+    _bias_tanh(a1.numpy(), b1.numpy())
+    feats = xin[:n_f]
+    torch.mm(w2, a1, out=feats)
+    _bias_tanh(feats.numpy(), b2.numpy())
+    xproj = torch.mm(w_ih, xin)
+    head_in = torch.empty(n_h + (n_f if skip else 0), n, dtype=dt)
+    if skip:
+        head_in[:n_f] = feats
+    _hs, h, c, lstm = lstm_forward(xproj, b_ih + b_hh, h0, c0, keep, w_hh, head_in[-n_h:])
+    w_heads = torch.cat([wm, ws, wv])
+    out = torch.mm(w_heads, head_in)
+    mean = torch.empty(n_b, n // n_b, n_act, dtype=dt)
+    std = torch.empty(n_b, n // n_b, n_act, dtype=dt)
+    value, pre_std = torch.empty(n_b, n // n_b, dtype=dt), np.empty((n_act, n), out.numpy().dtype)
+    _heads_forward(out.numpy(), torch.cat([bm, bs, bv]).numpy(), min_std, mean.numpy(), pre_std,
+                   std.numpy(), value.numpy())
+    saved = (obs, xin, a1, head_in, w2, w_ih, w_heads, lstm, pre_std, skip)
+    return mean, std, value, h, c, saved
+
+
+class FusedNet(torch.autograd.Function):
+    """obs -> tanh -> tanh -> [features, prev action, prev reward] -> LSTM -> heads, as one
+    autograd node. Inputs are feature-major with columns ``t * B + b``: obs (D, L*B); xin
+    (F + A + 1, L*B) with the previous action and reward already in its last A + 1 rows (the
+    trunk writes its features into the first F); keep (L, B); h0, c0 (H, B); ``skip`` (the
+    heads also read the features); the std floor; then the 14 parameters (fc1, fc2 weight and
+    bias, LSTM w_ih, b_ih, b_hh, w_hh, then weight and bias of the mean, std and value heads).
+    Returns mean, std (B, L, A), value (B, L) and the final h, c (H, B) (not
+    differentiable)."""
+
+    @staticmethod
+    def forward(ctx, obs, xin, keep, h0, c0, skip, min_std, *params):
+        mean, std, value, h, c, ctx.fused = net_forward(obs, xin, keep, h0, c0, skip, min_std,
+                                                        params)
+        ctx.mark_non_differentiable(h, c)
+        return mean, std, value, h, c
+
+    @staticmethod
+    def backward(ctx, dmean, dstd, dvalue, _dh, _dc):
+        obs, xin, a1, head_in, w2, w_ih, w_heads, lstm, pre_std, skip = ctx.fused
+        del ctx.fused  # free the activations as soon as possible
+        n_act, n = pre_std.shape
+        n_f = w2.shape[0]
+        dout = torch.empty(2 * n_act + 1, n, dtype=obs.dtype)
+        _heads_backward(_np(dmean.contiguous()), _np(dstd.contiguous()),
+                        _np(dvalue.contiguous()), pre_std, _np(dout))
+        dw_heads = torch.mm(dout, head_in.t())
+        db_heads = dout.sum(1)
+        dhead = torch.mm(w_heads.t(), dout)
+        n_h = lstm[2].shape[0]
+        dg, _dh0, _dc0 = lstm_backward(_np(dhead[-n_h:]), lstm)
+        dg = torch.from_numpy(dg)
+        dw_hh = torch.mm(dg, torch.from_numpy(lstm[4].reshape(n_h, -1)).t())
+        dw_ih = torch.mm(dg, xin.t())
+        db_lstm = dg.sum(1)
+        dfeats = torch.mm(w_ih[:, :n_f].t(), dg)
+        if skip:
+            dfeats += dhead[:n_f]
+        _tanh_grad(_np(dfeats), _np(xin[:n_f]))
+        dw2 = torch.mm(dfeats, a1.t())
+        db2 = dfeats.sum(1)
+        da1 = torch.mm(w2.t(), dfeats)
+        _tanh_grad(_np(da1), _np(a1))
+        dw1 = torch.mm(da1, obs.t())
+        db1 = da1.sum(1)
+        a, a2 = n_act, 2 * n_act
+        return (None, None, None, None, None, None, None, dw1, db1, dw2, db2, dw_ih, db_lstm,
+                db_lstm.clone(), dw_hh, dw_heads[:a], db_heads[:a], dw_heads[a:a2],
+                db_heads[a:a2], dw_heads[a2:], db_heads[a2:])

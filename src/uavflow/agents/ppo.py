@@ -82,8 +82,8 @@ class PPOAgent(Agent):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.net = self._make_net()
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr, eps=1e-5,
-                                          fused=True)
+        self._params = list(self.net.parameters())  # (walking the modules per step costs)
+        self.optimizer = torch.optim.Adam(self._params, lr=config.lr, eps=1e-5, fused=True)
 
     # -- the parts ppo_lstm overrides ------------------------------------------------------
     def _make_net(self) -> nn.Module:
@@ -185,7 +185,7 @@ class PPOAgent(Agent):
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.max_grad_norm is not None:
-                    nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)
+                    nn.utils.clip_grad_norm_(self._params, cfg.max_grad_norm)
                 self.optimizer.step()
                 with torch.no_grad():
                     sums["policy_loss"] += float(policy_loss)

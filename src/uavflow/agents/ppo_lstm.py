@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from uavflow.agents.config import PPOLSTMConfig
-from uavflow.agents.lstm_kernel import lstm_steps, masked_lstm
+from uavflow.agents.lstm_kernel import FusedNet, gather_chunks, net_forward
 from uavflow.agents.ppo import GaussianHeads, PPOAgent, Trunk
 
 
@@ -31,31 +31,48 @@ class ActorCriticLSTM(nn.Module):
         self.heads = GaussianHeads(head_in, act_dim, config.init_std, config.min_std)
         self.hidden_size = config.lstm_hidden
         self.skip = config.skip
+        t, cell, hd = self.trunk, self.cell, self.heads
+        # The same Parameter objects for the module's life (optimiser steps, load_state_dict
+        # and .to() update them in place), looked up once: the rollout calls this every step.
+        self._fused_params = (t.fc1.weight, t.fc1.bias, t.fc2.weight, t.fc2.bias,
+                              cell.weight_ih, cell.bias_ih, cell.bias_hh, cell.weight_hh,
+                              hd.mean.weight, hd.mean.bias, hd.std.weight, hd.std.bias,
+                              hd.value.weight, hd.value.bias)
 
-    def _project(self, obs, prev_action, prev_reward) -> tuple[torch.Tensor, torch.Tensor]:
-        feats = self.trunk(obs)
-        x = torch.cat([feats, prev_action, prev_reward.unsqueeze(-1)], -1)
-        xproj = nn.functional.linear(x, self.cell.weight_ih,
-                                     self.cell.bias_ih + self.cell.bias_hh)
-        return feats, xproj
+    def fused(self, obs, xin, keep, h, c):
+        """The whole network on feature-major inputs (see :class:`FusedNet`): obs (D, L*B),
+        xin (F + A + 1, L*B) holding the previous actions and rewards in its last rows,
+        keep (L, B), h, c (H, B) -> mean, std (B, L, A), value (B, L), final h, c (H, B)."""
+        return FusedNet.apply(obs, xin, keep, h, c, self.skip, self.heads.min_std,
+                              *self._fused_params)
 
-    def _heads(self, feats: torch.Tensor, hs: torch.Tensor):
-        return self.heads(torch.cat([feats, hs], -1) if self.skip else hs)
+    def _xin(self, prev: torch.Tensor) -> torch.Tensor:
+        """The LSTM input buffer (F + A + 1, n) with ``prev`` (A + 1, n) in its last rows."""
+        xin = torch.empty(self.trunk.fc2.out_features + prev.shape[0], prev.shape[1],
+                          dtype=prev.dtype)
+        xin[-prev.shape[0]:] = prev
+        return xin
 
     @torch.no_grad()
     def step(self, obs, prev_action, prev_reward, h, c, keep):
         """One step for a batch of envs (state zeroed where ``keep`` is 0): mean, std, value,
         h, c."""
-        feats, xproj = self._project(obs, prev_action, prev_reward)
-        hs, h, c = lstm_steps(xproj.unsqueeze(1), h, c, keep.unsqueeze(1), self.cell.weight_hh)
-        mean, std, value = self._heads(feats, hs[:, 0])
-        return mean, std, value, h, c
+        prev = torch.cat([prev_action, prev_reward.unsqueeze(-1)], -1).t()
+        mean, std, value, h, c, _saved = net_forward(
+            obs.t().contiguous(), self._xin(prev), keep.unsqueeze(0), h.t().contiguous(),
+            c.t().contiguous(), self.skip, self.heads.min_std, self._fused_params)
+        return mean[:, 0], std[:, 0], value[:, 0], h.t(), c.t()
 
     def sequence(self, obs, prev_action, prev_reward, start, h, c):
         """Chunks (B, L, ...) from states (h, c) (B, H); ``start`` (B, L) zeroes the state."""
-        feats, xproj = self._project(obs, prev_action, prev_reward)
-        hs = masked_lstm(xproj, h, c, (~start).to(xproj.dtype), self.cell.weight_hh)
-        return self._heads(feats, hs)
+        def fm(x):  # (B, L, K) -> (K, L * B)
+            return x.permute(2, 1, 0).reshape(x.shape[2], -1)
+
+        prev = fm(torch.cat([prev_action, prev_reward.unsqueeze(-1)], -1))
+        mean, std, value, _h, _c = self.fused(fm(obs).contiguous(), self._xin(prev),
+                                              (~start).t().to(obs.dtype).contiguous(),
+                                              h.t().contiguous(), c.t().contiguous())
+        return mean, std, value
 
 
 class PPOLSTMAgent(PPOAgent):
@@ -117,18 +134,28 @@ class PPOLSTMAgent(PPOAgent):
         self._prev_r = torch.as_tensor(scaled_reward, dtype=torch.float32)
 
     def _to_batch(self, data):
-        """Chunk-major tensors (C, L, ...), chunk c = k * num_envs + env."""
+        """The loss's tensors chunk-major (C, L), chunk c = k * num_envs + env; the network's
+        inputs feature-major (F, L, C), gathered per minibatch by :func:`gather_chunks`."""
         cfg = self.config
         T, n, L = cfg.rollout_steps, cfg.num_envs, cfg.chunk_len
-        data = {**data, "prev_action": self._prev_a_buf.numpy(),
-                "prev_reward": self._prev_r_buf.numpy()}
         batch = {}
-        for k, v in data.items():
-            t = torch.from_numpy(v).reshape(T // L, L, n, *v.shape[2:]).transpose(1, 2)
+        for k in ("action", "logp", "adv", "ret", "valid"):
+            v = torch.from_numpy(data[k])
+            t = v.reshape(T // L, L, n, *v.shape[2:]).transpose(1, 2)
             batch[k] = t.reshape(T // L * n, L, *v.shape[2:])
         batch["valid"] = batch["valid"].float()
-        batch["h0"] = self._h0.reshape(-1, cfg.lstm_hidden)
-        batch["c0"] = self._c0.reshape(-1, cfg.lstm_hidden)
+
+        def feature_major(v: torch.Tensor) -> torch.Tensor:  # (T, n, F) -> (F, L, C)
+            v = v.reshape(T // L, L, n, -1).permute(3, 1, 0, 2)
+            return v.reshape(v.shape[0], L, T // L * n).contiguous()
+
+        keep = torch.from_numpy(~data["start"]).float()
+        batch["obs_fm"] = feature_major(torch.from_numpy(data["obs"]))
+        batch["prev_fm"] = feature_major(torch.cat([self._prev_a_buf,
+                                                    self._prev_r_buf.unsqueeze(-1)], -1))
+        batch["keep_fm"] = feature_major(keep.unsqueeze(-1))
+        batch["h0_fm"] = self._h0.permute(2, 0, 1).reshape(cfg.lstm_hidden, -1).contiguous()
+        batch["c0_fm"] = self._c0.permute(2, 0, 1).reshape(cfg.lstm_hidden, -1).contiguous()
         return batch
 
     def _minibatches(self) -> tuple[int, int]:
@@ -136,8 +163,15 @@ class PPOLSTMAgent(PPOAgent):
         return cfg.steps_per_update // cfg.chunk_len, cfg.minibatch_size // cfg.chunk_len
 
     def _evaluate_minibatch(self, batch, idx):
-        mean, std, value = self.net.sequence(
-            batch["obs"][idx], batch["prev_action"][idx], batch["prev_reward"][idx],
-            batch["start"][idx], batch["h0"][idx], batch["c0"][idx],
-        )
+        i = idx.numpy()
+        n = len(i) * self.config.chunk_len
+        obs = torch.empty(batch["obs_fm"].shape[0], n)
+        gather_chunks(batch["obs_fm"].numpy(), i, obs.numpy())
+        xin = torch.empty(self.net.cell.input_size, n)
+        prev = xin[-batch["prev_fm"].shape[0]:]
+        gather_chunks(batch["prev_fm"].numpy(), i, prev.numpy())
+        keep = torch.empty(1, n)
+        gather_chunks(batch["keep_fm"].numpy(), i, keep.numpy())
+        mean, std, value, _h, _c = self.net.fused(obs, xin, keep.reshape(-1, len(i)),
+                                                  batch["h0_fm"][:, idx], batch["c0_fm"][:, idx])
         return mean, std, value, idx

@@ -1,0 +1,80 @@
+"""Learning curves of today's PPO+LSTM against the fused one (issue 14), same seeds.
+
+The fused network (``uavflow.agents.lstm_kernel``) computes float32 tanh/sigmoid with a
+rational approximation and sums in another order, so runs are not bit-identical to the old
+implementation; this checks that they learn alike: ``--seeds`` seeds of the ``default``
+preset for ``--steps`` env steps each, both implementations on the same env and seed,
+reporting the rolling training success rate (last 100 episodes) at a few checkpoints and at
+the end. 1 torch thread.
+
+    .venv/bin/python benchmarks/ppo_lstm_curves.py [--steps 300000] [--seeds 0 1 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from bench_train import LSTM_BASELINE, agents_at
+
+import uavflow.agents as current
+from uavflow.envs import EnvConfig, UrbanFlowVectorEnv
+from uavflow.flow.builtin import default_flow_path
+from uavflow.flow.dataset import open_flow
+
+
+def curve(agents, flow, seed: int, steps: int) -> tuple[list[tuple[int, float]], float]:
+    config = agents.agent_preset("ppo-lstm", "default")
+    env = UrbanFlowVectorEnv(config.num_envs, flow, EnvConfig.preset("default"))
+    agent = agents.make_agent(config, env, seed=seed)
+    points, t0 = [], time.perf_counter()
+    agent.total_steps = steps
+    while agent.env_steps < steps:
+        m = agent.train_iteration()
+        points.append((int(m["env_steps"]), float(m["rolling_success_rate"])))
+    return points, time.perf_counter() - t0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=300_000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--baseline", default=LSTM_BASELINE, help="git revision of today's")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/ppo_lstm_curves"))
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    flow = open_flow(default_flow_path("train"))
+    impls = {f"today ({args.baseline[:7]})": agents_at(args.baseline), "fused": current}
+    runs = []
+    for seed in args.seeds:
+        for name, agents in impls.items():
+            points, wall = curve(agents, flow, seed, args.steps)
+            runs.append({"impl": name, "seed": seed, "points": points, "wall_s": wall})
+            print(name, seed, f"final SR {points[-1][1]:.3f}  {wall:.0f} s", flush=True)
+    marks = [args.steps // 4, args.steps // 2, 3 * args.steps // 4, args.steps]
+    lines = ["# PPO+LSTM learning curves: today's vs fused", "",
+             f"`default` preset, {args.steps:,} env steps, seeds {args.seeds}; rolling training "
+             "success rate (last 100 episodes) at the first iteration past each mark. "
+             "Command: `.venv/bin/python benchmarks/ppo_lstm_curves.py`", "",
+             "| impl | seed | " + " | ".join(f"{m:,}" for m in marks) + " | wall s |",
+             "|---|---:|" + "---:|" * (len(marks) + 1)]
+    for r in runs:
+        at = [next(sr for s, sr in r["points"] if s >= m) for m in marks]
+        lines.append(f"| {r['impl']} | {r['seed']} | " + " | ".join(f"{v:.2f}" for v in at)
+                     + f" | {r['wall_s']:.0f} |")
+    for name in impls:
+        final = [r["points"][-1][1] for r in runs if r["impl"] == name]
+        lines.append(f"\n{name}: final SR mean {np.mean(final):.3f}, min {min(final):.3f}, "
+                     f"max {max(final):.3f}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps(runs))
+    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

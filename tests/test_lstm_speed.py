@@ -1,0 +1,164 @@
+"""The fused PPO+LSTM network (uavflow.agents.lstm_kernel) against a plain torch reference.
+
+The reference is the same module's parameters run the obvious way: ``Trunk`` and
+``GaussianHeads`` in torch, the recurrence as ``nn.LSTMCell`` step by step, autograd for the
+gradients. In float64 the fused path uses libm's tanh/exp, so it must agree to rounding
+(1e-10): that checks the hand-written backward pass. In float32 it uses the rational tanh:
+measured max deviations over these tests are 2.4e-7 (mean, std, value) and 4.8e-6 in
+gradients of size up to ~10, so the tolerance is 1e-5 relative plus 2e-5 absolute.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from tests.fixture_envs import ReachEnv
+from uavflow.agents import PPOLSTMConfig, make_agent
+from uavflow.agents.base import gaussian_logp
+from uavflow.agents.lstm_kernel import _bias_tanh
+from uavflow.agents.ppo_lstm import ActorCriticLSTM
+
+F64 = {"rtol": 1e-10, "atol": 1e-10}
+F32 = {"rtol": 1e-5, "atol": 2e-5}
+
+
+def reference(net: ActorCriticLSTM, obs, act, rew, start, h, c):
+    """mean, std, value (B, L, .) of chunks (B, L, .) in plain torch, autograd-able."""
+    feats = net.trunk(obs)
+    x = torch.cat([feats, act, rew.unsqueeze(-1)], -1)
+    keep = (~start).to(obs.dtype)
+    outs = []
+    for t in range(x.shape[1]):
+        k = keep[:, t, None]
+        h, c = net.cell(x[:, t], (h * k, c * k))
+        outs.append(h)
+    hs = torch.stack(outs, 1)
+    return net.heads(torch.cat([feats, hs], -1) if net.skip else hs)
+
+
+def _net_and_chunks(dtype, skip, B=5, L=11, seed=0):
+    torch.manual_seed(seed)
+    cfg = PPOLSTMConfig(num_envs=B, rollout_steps=L, chunk_len=L, minibatch_size=B * L, skip=skip)
+    net = ActorCriticLSTM(7, 2, cfg).to(dtype)
+    with torch.no_grad():  # fresh biases and heads are near zero: make every path matter
+        for p in (net.cell.bias_ih, net.cell.bias_hh, *net.heads.parameters()):
+            p.uniform_(-1, 1)
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(B, L, 7, generator=g, dtype=dtype)
+    act = torch.rand(B, L, 2, generator=g, dtype=dtype) * 2 - 1
+    rew = torch.randn(B, L, generator=g, dtype=dtype)
+    start = torch.rand(B, L, generator=g) < 0.2
+    start[0, 0], start[1, 0] = True, False
+    h0, c0 = (torch.randn(B, 16, generator=g, dtype=dtype) for _ in range(2))
+    return net, (obs, act, rew, start, h0, c0)
+
+
+@pytest.mark.parametrize("skip", [False, True])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_fused_sequence_matches_torch_values_and_gradients(dtype, skip):
+    net, chunks = _net_and_chunks(dtype, skip)
+    tol = F64 if dtype == torch.float64 else F32
+    got, want = net.sequence(*chunks), reference(net, *chunks)
+    for g, w in zip(got, want, strict=True):
+        assert g.dtype == dtype
+        torch.testing.assert_close(g, w, **tol)
+    gen = torch.Generator().manual_seed(1)
+    weights = [torch.randn(w.shape, generator=gen, dtype=dtype) for w in want]
+    params = list(net.parameters())
+    def loss(outs):
+        return sum((o * w).sum() for o, w in zip(outs, weights, strict=True))
+
+    grads = torch.autograd.grad(loss(got), params)
+    grads_ref = torch.autograd.grad(loss(want), params)
+    for (name, _p), g, g_ref in zip(net.named_parameters(), grads, grads_ref, strict=True):
+        assert g_ref.abs().max() > 1e-2, name  # every parameter's gradient is exercised
+        torch.testing.assert_close(g, g_ref, **tol, msg=name)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_fused_step_carries_the_state_like_the_sequence(dtype):
+    net, (obs, act, rew, start, h, c) = _net_and_chunks(dtype, skip=False)
+    tol = F64 if dtype == torch.float64 else F32
+    with torch.no_grad():
+        mean, std, value = reference(net, obs, act, rew, start, h, c)
+        for t in range(obs.shape[1]):
+            m, s, v, h, c = net.step(obs[:, t], act[:, t], rew[:, t], h, c,
+                                     (~start[:, t]).to(dtype))
+            for got, want in ((m, mean[:, t]), (s, std[:, t]), (v, value[:, t])):
+                torch.testing.assert_close(got, want, **tol)
+
+
+def test_agent_rollout_and_minibatches_match_the_reference():
+    """What the agent stores while collecting (log-probabilities of its actions, values) and
+    what a minibatch of its chunks evaluates to, against the reference on the same chunks."""
+    cfg = PPOLSTMConfig(num_envs=4, rollout_steps=24, chunk_len=8, minibatch_size=32)
+    agent = make_agent(cfg, ReachEnv(4, seed=0), seed=0)
+    agent.train_iteration()  # trained weights, a warm normaliser
+    data = agent._collect()
+    batch = agent._to_batch(data)
+    stored_value = torch.from_numpy(data["value"]).reshape(3, 8, 4).transpose(1, 2).reshape(12, 8)
+    chunks = torch.arange(batch["action"].shape[0])
+    prev = batch["prev_fm"]  # (A + 1, L, C) -> chunk-major (C, L, .)
+    act_prev, rew_prev = prev[:-1].permute(2, 1, 0), prev[-1].t()
+    obs = batch["obs_fm"].permute(2, 1, 0)
+    start = batch["keep_fm"][0].t() == 0
+    h0, c0 = batch["h0_fm"].t(), batch["c0_fm"].t()
+    with torch.no_grad():
+        mean, std, value = reference(agent.net, obs, act_prev, rew_prev, start, h0, c0)
+        logp = gaussian_logp(batch["action"], mean, std)
+        valid = batch["valid"].bool()
+        torch.testing.assert_close(logp[valid], batch["logp"][valid], **F32)
+        torch.testing.assert_close(value[valid], stored_value[valid], **F32)
+        idx = chunks[torch.randperm(len(chunks), generator=torch.Generator().manual_seed(0))[:5]]
+        m, s, v, i = agent._evaluate_minibatch(batch, idx)
+        for got, want in ((m, mean[i]), (s, std[i]), (v, value[i])):
+            torch.testing.assert_close(got, want, **F32)
+
+
+def test_rational_tanh_error_is_as_stated():
+    x = np.linspace(-12, 12, 400_001, dtype=np.float32).reshape(1, -1)
+    y = x.copy()
+    _bias_tanh(y, np.zeros(1, np.float32))
+    err = np.abs(y.astype(np.float64) - np.tanh(x.astype(np.float64))).max()
+    assert 1e-8 < err < 3.5e-7  # the module docstring's 3.4e-7, and not libm's (exact-ish)
+    assert np.all(np.abs(y) <= 1)
+    # Not monotone to the last bit: near |x| = 1-8 it wiggles by up to 4.2e-7 (3.5 ulp at 1).
+    assert np.diff(y[0]).min() > -5e-7
+
+
+def _cpu_seconds(fn, reps: int = 5) -> float:
+    fn()
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.thread_time()
+        fn()
+        best = min(best, time.thread_time() - t0)
+    return best
+
+
+def test_fused_minibatch_is_several_times_faster_than_autograd():
+    """A `default`-preset minibatch (16 chunks of 80 steps), forward and backward, in CPU time
+    (robust to a busy machine): measured 7.2x; assert 3x."""
+    torch.set_num_threads(1)
+    net, chunks = _net_and_chunks(torch.float32, skip=False, B=16, L=80)
+
+    def run(f):
+        return lambda: sum(o.sum() for o in f(net, *chunks)).backward()
+
+    fused = _cpu_seconds(run(ActorCriticLSTM.sequence))
+    plain = _cpu_seconds(run(reference))
+    assert plain / fused > 3.0, (plain, fused)
+
+
+def test_cell_is_still_an_lstmcell():
+    """Checkpoints keep torch's parameter names and shapes."""
+    net, _ = _net_and_chunks(torch.float32, skip=False)
+    assert isinstance(net.cell, nn.LSTMCell)
+    assert [n for n, _ in net.named_parameters()][4:8] == [
+        "cell.weight_ih", "cell.weight_hh", "cell.bias_ih", "cell.bias_hh"]
