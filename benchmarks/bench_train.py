@@ -12,7 +12,11 @@ shared, so figures are noisy; the script never asserts on them.
 from __future__ import annotations
 
 import argparse
+import importlib
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -25,11 +29,37 @@ from uavflow.envs import EnvConfig, UrbanFlowEnv, UrbanFlowVectorEnv
 from uavflow.flow.dataset import open_flow
 
 
-def make_ours(algo: str, preset: str, flow, env_config):
-    config = agent_preset(algo, preset)
+#: The last commit before the fused PPO+LSTM network (issue 14): "today's" implementation.
+LSTM_BASELINE = "bfc34637b9ddb6281d83b433ad1376f4c75853e6"
+
+
+def agents_at(rev: str):
+    """``uavflow.agents`` as it was at git revision ``rev``, imported under another name (the
+    env and everything outside ``agents`` stay current), for old-vs-new runs in one process."""
+    name = f"uavflow_agents_{rev[:10]}"
+    if name in sys.modules:
+        return sys.modules[name]
+    root = Path(tempfile.gettempdir()) / "uavflow_bench_agents"
+    (root / name).mkdir(parents=True, exist_ok=True)
+    files = subprocess.run(["git", "ls-tree", "--name-only", rev, "src/uavflow/agents/"],
+                           capture_output=True, text=True, check=True).stdout.split()
+    for f in files:
+        text = subprocess.run(["git", "show", f"{rev}:{f}"], capture_output=True, text=True,
+                              check=True).stdout
+        (root / name / Path(f).name).write_text(text.replace("uavflow.agents", name))
+    sys.path.insert(0, str(root))
+    return importlib.import_module(name)
+
+
+def make_ours(algo: str, preset: str, flow, env_config, agents=None):
+    """One of our agents, warmed up; ``agents``: the ``uavflow.agents`` module to take it from
+    (default: the current one; see :func:`agents_at`)."""
+    make, presets = (make_agent, agent_preset) if agents is None else (agents.make_agent,
+                                                                       agents.agent_preset)
+    config = presets(algo, preset)
     if algo == "td3":  # same per-step cost, shorter iterations so rounds stay short
         config = config.model_copy(update={"iteration_steps": 1000})
-    agent = make_agent(config, UrbanFlowVectorEnv(config.num_envs, flow, env_config), seed=0)
+    agent = make(config, UrbanFlowVectorEnv(config.num_envs, flow, env_config), seed=0)
     agent.train_iteration()  # warm-up: numba compilation, allocator
     if algo == "td3":  # measure with learning on, as in the bulk of a run
         agent.env_steps = max(agent.env_steps, config.learning_starts)
@@ -49,7 +79,7 @@ def bench_ours(agents: dict, rounds: int) -> list[dict]:
     rows = []
     for (algo, preset, threads), r in rates.items():
         agent = agents[(algo, preset, threads)][0]
-        name = algo if algo.startswith("sb3") else f"uavflow {algo}"
+        name = algo if algo.startswith(("sb3", "today")) else f"uavflow {algo}"
         rows.append({"agent": name, "preset": preset, "threads": threads,
                      "envs": agent.env.num_envs, "steps_per_iteration": agent.steps_per_iteration,
                      "steps_per_s": float(np.median(r)), "min": min(r), "max": max(r)})
@@ -88,6 +118,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=7, help="interleaved rounds")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/train.md"))
     parser.add_argument("--skip-sb3", action="store_true")
+    parser.add_argument("--lstm-baseline", default=LSTM_BASELINE,
+                        help="git revision whose PPO+LSTM runs beside ours as today's")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.flow is None:
@@ -100,6 +132,10 @@ def main() -> None:
     for algo, preset in (("ppo", "default"), ("ppo-lstm", "default"), ("td3", "default"),
                          ("ppo", "paper"), ("ppo-lstm", "paper")):
         agents[(algo, preset, 1)] = (make_ours(algo, preset, flow, env_config), 1)
+    today = f"today ppo-lstm ({args.lstm_baseline[:7]})"
+    old = agents_at(args.lstm_baseline)
+    for preset in ("default", "paper"):
+        agents[(today, preset, 1)] = (make_ours("ppo-lstm", preset, flow, env_config, old), 1)
     if not args.skip_sb3:
         agents[("sb3-contrib RecurrentPPO", "default", 1)] = (
             RecurrentPPOIterations(flow, env_config), 1)
@@ -130,9 +166,16 @@ def main() -> None:
                      f"{r['min']:,.0f} | {r['max']:,.0f} |")
     lines += ["", f"PPO+LSTM / PPO: {lstm / ppo:.2f} (default presets), {lstm_p / ppo_p:.2f} "
               "(paper presets); target >= 0.5"]
+    lines.append(f"PPO+LSTM / today's ({args.lstm_baseline[:7]}): "
+                 f"{lstm / by[(today, 'default', 1)]:.2f}x (default preset), "
+                 f"{lstm_p / by[(today, 'paper', 1)]:.2f}x (paper preset); target >= 3x")
+    lines.append(f"PPO+LSTM paper schedule (the `paper` preset; no `authors` preset yet): "
+                 f"{1e6 / lstm_p:.1f} s per 1M env steps, a 61M-step run "
+                 f"{61e6 / lstm_p / 3600:.2f} h (today's {1e6 / by[(today, 'paper', 1)]:.1f} s,"
+                 f" {61e6 / by[(today, 'paper', 1)] / 3600:.2f} h)")
     if ("sb3-contrib RecurrentPPO", "default", 1) in by:
         ratio = lstm / by[("sb3-contrib RecurrentPPO", "default", 1)]
-        lines.append(f"PPO+LSTM / RecurrentPPO: {ratio:.1f}x (target >= 10x)")
+        lines.append(f"PPO+LSTM / RecurrentPPO: {ratio:.1f}x (target >= 30x)")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     from uavflow.io import atomic_write_text
 
