@@ -575,6 +575,16 @@ def test_the_example_specs_are_valid(flow):
     assert {t.algo: t.run_spec["training"]["total_steps"] for t in trials} == {
         "ppo-lstm": 8_000_000, "ppo": 8_000_000, "td3": 250_000}
     assert all("agent" not in t.run_spec and "env" not in t.run_spec for t in trials)
+    # The paper-claim sweeps (issue 13) fly the paper's env preset; the ablation crosses it
+    # with the motion sensors, 5 seeds per cell.
+    ablation = expand_trials(load_spec(root / "memory_ablation.yaml"), ["builtin"])
+    assert len(ablation) == 20
+    assert {(t.algo, t.overrides["env.sensors.motion"]) for t in ablation} == {
+        (a, m) for a in ("ppo-lstm", "ppo") for m in (False, True)}
+    tuned = expand_trials(load_spec(root / "paper_task_tuned.yaml"), ["builtin"])
+    assert len(tuned) == 15
+    for t in ablation + tuned:
+        assert t.run_spec["env"]["preset"] == "paper"
     from uavflow.sweeps.tune import corners, load_tune_spec
 
     search = load_tune_spec(root / "tune_ppo.yaml")
