@@ -122,7 +122,7 @@ def bench_record(frames: int, spinup: float) -> dict:
     facts = {"command": " ".join(["uavflow", *cmd[3:]]), "frames": frames, "spinup": spinup,
              "wall_s": wall, "cpu_s": (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime),
              "peak_rss_mb": r1.ru_maxrss / 1024, "load_before": before, "load_after": load(),
-             "files": {p.name: p.stat().st_size / 2**20 for p in paths}}
+             "out": str(out), "files": {p.name: p.stat().st_size / 2**20 for p in paths}}
     print(f"urban3d record, {frames} frames after {spinup} h/U: {wall:.0f} s wall, "
           f"{facts['cpu_s']:.0f} s CPU, peak RSS {facts['peak_rss_mb']:.0f} MB, files "
           f"{facts['files']}")

@@ -237,3 +237,8 @@ def test_cli_generates_urban3d(tmp_path) -> None:
     vol = open_flow3d(tmp_path / "urban3d.nc")
     assert vol.periodic_z and vol.nt == 2 and vol.z.size == 9
     assert open_flow(tmp_path / "urban3d_slice.nc").nt == 2
+    res = CliRunner().invoke(app, ["flow", "info", str(tmp_path / "urban3d.nc")])
+    assert res.exit_code == 0, res.output
+    assert "13 x 7 x 9" in res.output and "z in [-0.5, 0.5]" in res.output  # the boxes
+    res = CliRunner().invoke(app, ["flow", "info", str(tmp_path / "urban3d.nc"), "--json"])
+    assert '"nz": 9' in res.output and '"periodic_time": false' in res.output

@@ -10,7 +10,7 @@ from rich.table import Table
 
 from uavflow.cli._app import app, console, print_json, say
 from uavflow.errors import UavflowError
-from uavflow.flow.dataset import open_flow
+from uavflow.flow.dataset import is_volume, open_flow, open_flow3d
 
 flow_app = typer.Typer(
     help="Generate, inspect and render flow records (netCDF; the contract: README, \"Flow data\").",
@@ -24,10 +24,9 @@ def info(
     file: Path = typer.Argument(..., help="A flow file (netCDF)."),
     json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
-    """Validate a flow file and print its grid, time span, v_max and v_ref, obstacles and
-    provenance."""
-    flow = open_flow(file)
-    facts = flow.summary()
+    """Validate a flow file (2D or 3D) and print its grid, time span, v_max and v_ref,
+    obstacles and provenance."""
+    facts = (open_flow3d(file) if is_volume(file) else open_flow(file)).summary()
     if json_out:
         print_json(facts)
         return
@@ -38,9 +37,14 @@ def info(
     table.add_column()
     table.add_row("title", str(facts["title"]))
     table.add_row("source", str(facts["source"]))
-    table.add_row("grid", f"{g['nx']} x {g['ny']}  (dx={g['dx']:.4g}, dy={g['dy']:.4g} h)")
+    vol = "nz" in g
+    table.add_row("grid", f"{g['nx']} x {g['ny']}" + (f" x {g['nz']}" if vol else "")
+                  + f"  (dx={g['dx']:.4g}, dy={g['dy']:.4g}"
+                  + (f", dz={g['dz']:.4g}" if vol else "") + " h)")
     table.add_row("domain", f"x in [{g['x'][0]:.4g}, {g['x'][1]:.4g}], "
-                            f"y in [{g['y'][0]:.4g}, {g['y'][1]:.4g}] h")
+                            f"y in [{g['y'][0]:.4g}, {g['y'][1]:.4g}]"
+                            + (f", z in [{g['z'][0]:.4g}, {g['z'][1]:.4g}]" if vol else "")
+                            + " h")
     table.add_row("time", f"{t['frames']} frames, t in [{t['start']:.4g}, {t['end']:.4g}], "
                           f"dt={t['dt']:.4g} h/U_inf")
     table.add_row("v_max", f"{facts['v_max']:.4g} U_inf")
@@ -54,7 +58,9 @@ def info(
     table.add_row("periodic", ", ".join(periodic) if periodic else "no")
     for k, o in enumerate(facts["obstacles"]):
         table.add_row(f"obstacle {k}", f"x in [{o['xmin']:.4g}, {o['xmax']:.4g}], "
-                                       f"y in [{o['ymin']:.4g}, {o['ymax']:.4g}]")
+                                       f"y in [{o['ymin']:.4g}, {o['ymax']:.4g}]"
+                                       + (f", z in [{o['zmin']:.4g}, {o['zmax']:.4g}]"
+                                          if "zmin" in o else ""))
     for k, c in enumerate(facts["circles"]):
         table.add_row(f"circle {k}", f"centre ({c['xc']:.4g}, {c['yc']:.4g}), r={c['r']:.4g}")
     table.add_row("solid fraction", f"{facts['solid_fraction']:.3%}")
@@ -103,7 +109,8 @@ def show(
 def generate(
     case: str = typer.Option("urban", "--case", "-c",
                              help="Generator case: urban (the default flow: train + held-out "
-                                  "records), cylinder (Schäfer & Turek 2D-2 validation), or "
+                                  "records), cylinder (Schäfer & Turek 2D-2 validation), "
+                                  "urban3d (D3Q19: a 3D record and its z = 0 slice), or "
                                   "another registered case (see --list)."),
     list_cases: bool = typer.Option(False, "--list", help="List the generator cases and exit."),
     out: Path = typer.Option(Path("."), "--out", "-o",
@@ -123,7 +130,10 @@ def generate(
     option: list[str] = typer.Option([], "--option", "-O", metavar="NAME=VALUE",
                                      help="A case-specific setting (repeatable), e.g. "
                                           "-O smagorinsky=0.15 -O domain=[-3,6,0,4] for urban "
-                                          "and cylinder (any ChannelFlowConfig field)."),
+                                          "and cylinder (any ChannelFlowConfig field); urban3d "
+                                          "also takes span, window_span, boxes "
+                                          "([[xmin,xmax,zmin,zmax,height],...]), sides "
+                                          "(free-slip or periodic), slice_resolution."),
     threads: int | None = typer.Option(None, "--threads",
                                        help="numba threads (default: all cores, but 1 on a "
                                             "machine with 2 or fewer); results are identical "

@@ -313,6 +313,16 @@ def open_flow3d(path: str | os.PathLike[str]) -> FlowField3D:
     return FlowField3D.open(path)
 
 
+def is_volume(path: str | os.PathLike[str]) -> bool:
+    """Whether the flow file at ``path`` is a 3D record (has a ``z`` dimension); False when
+    it cannot be read (:func:`open_flow` then names the problem)."""
+    try:
+        with xr.open_dataset(Path(path), engine="netcdf4") as ds:
+            return "z" in ds.dims
+    except Exception:  # netCDF4/HDF5 raise many types for a corrupt file
+        return False
+
+
 def _refusal(errs: list[str], path: Path | None) -> FlowValidationError:
     where = f"{path}: " if path is not None else ""
     more = f" (and {len(errs) - 1} more problem(s))" if len(errs) > 1 else ""
@@ -696,3 +706,40 @@ class FlowField3D:
         """Largest flow speed over all frames."""
         sq = sum(a.astype(np.float64) ** 2 for a in (self.u, self.v, self.w))
         return float(np.sqrt(np.max(sq)))
+
+    @cached_property
+    def v_ref(self) -> float:
+        """The :data:`V_REF_QUANTILE` quantile of the speed over every fluid node and frame."""
+        fluid = self.solid == 0
+        if not fluid.any():
+            return 0.0
+        sq = sum(a[:, fluid].astype(np.float64) ** 2 for a in (self.u, self.v, self.w))
+        return float(np.sqrt(np.quantile(sq, V_REF_QUANTILE)))
+
+    def summary(self) -> dict[str, Any]:
+        """Facts for ``uavflow flow info`` (JSON-serialisable), as :meth:`FlowField.summary`
+        with the z axis and the boxes' z bounds."""
+        prov = self.attrs.get("provenance")
+        try:
+            prov_obj = json.loads(prov) if isinstance(prov, str) else prov
+        except json.JSONDecodeError:
+            prov_obj = prov
+        step = {a: float(np.diff(getattr(self, a)).mean()) for a in ("x", "y", "z")}
+        return {
+            "path": str(self.path) if self.path else None,
+            "title": self.attrs.get("title"), "source": self.attrs.get("source"),
+            "grid": {"nx": int(self.x.size), "ny": int(self.y.size), "nz": int(self.z.size),
+                     "dx": step["x"], "dy": step["y"], "dz": step["z"],
+                     "x": list(self.bounds[0:2]), "y": list(self.bounds[2:4]),
+                     "z": list(self.bounds[4:6])},
+            "time": {"frames": self.nt, "start": float(self.time[0]), "end": float(self.time[-1]),
+                     "dt": self.dt},
+            "v_max": self.v_max, "v_ref": self.v_ref, "periodic_time": False,
+            "reynolds_number": self.attrs.get("reynolds_number"),
+            "length_scale": self.attrs.get("length_scale"),
+            "velocity_scale": self.attrs.get("velocity_scale"),
+            "periodic": {"x": False, "y": False, "z": self.periodic_z},
+            "obstacles": [dict(zip(BOUNDS3D, map(float, o), strict=True))
+                          for o in self.obstacles],
+            "circles": [], "solid_fraction": float(self.solid.mean()), "provenance": prov_obj,
+        }

@@ -30,7 +30,7 @@ import math
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import xarray as xr
@@ -134,7 +134,7 @@ class ChannelFlowConfig:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
 
     @classmethod
-    def from_json(cls, text: str) -> ChannelFlowConfig:
+    def from_json(cls, text: str) -> Self:
         try:
             raw = json.loads(text)
             names = {f.name for f in dataclasses.fields(cls)}
@@ -561,15 +561,14 @@ def regenerate(path: str | Path, out: str | Path, progress: bool = True) -> list
     if case == "urban3d":
         from uavflow.flow.lbm3d import Urban3DConfig, simulate_urban3d
 
-        cfg: ChannelFlowConfig = Urban3DConfig.from_json(text)
-        records = simulate_urban3d(cfg, progress=progress)  # type: ignore[arg-type]
+        records = simulate_urban3d(Urban3DConfig.from_json(text), progress=progress)
     else:
-        cfg = ChannelFlowConfig.from_json(text)
-        records = simulate_channel(cfg, progress=progress)
+        records = simulate_channel(ChannelFlowConfig.from_json(text), progress=progress)
     out = Path(out)
     paths = []
     for suffix, rec in records:
-        paths.append(save_flow(rec, record_path(out, cfg.case, suffix, several=bool(suffix))))
+        name = str(rec.attrs["generator_case"])
+        paths.append(save_flow(rec, record_path(out, name, suffix, several=bool(suffix))))
     return paths
 
 

@@ -173,9 +173,10 @@ def _pull_edge(fin, kind, q, k, j, i, uin_x, uin_y, ramp, top_noslip, periodic):
 
 @njit(**_JIT, inline="always")
 def _collide(fo, c, f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14,
-             f15, f16, f17, f18, tau0, c_smag):
+             f15, f16, f17, f18, tau0, c_smag, absorb, sig, target):
     """Regularised BGK + Smagorinsky of the pulled populations into cell ``c`` of ``fo``
-    (the state flattened to ``(19, cells)``).
+    (the state flattened to ``(19, cells)``); where ``absorb``, then the sponge's
+    relaxation at rate ``sig`` towards the populations ``target``.
 
     Written out per population (the order of :data:`_C`): the generic loop over the
     lattice measured about twice slower."""
@@ -203,41 +204,44 @@ def _collide(fo, c, f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, 
     tr = (nxx + nyy + nzz) * THIRD
     base = rho - usq
     # Rest population, then each +/- pair: W (rho + 3 c.u + 4.5 (c.u)^2 - usq + a (cc - I/3):Pi).
-    fo[0, c] = W[0] * (base - a * tr)
-    _pair(fo, 1, c, ux, base + a * (nxx - tr), W[1])
-    _pair(fo, 3, c, uy, base + a * (nyy - tr), W[3])
-    _pair(fo, 5, c, uz, base + a * (nzz - tr), W[5])
+    _put(fo, 0, c, W[0] * (base - a * tr), absorb, sig, target)
+    _pair(fo, 1, c, ux, base + a * (nxx - tr), W[1], absorb, sig, target)
+    _pair(fo, 3, c, uy, base + a * (nyy - tr), W[3], absorb, sig, target)
+    _pair(fo, 5, c, uz, base + a * (nzz - tr), W[5], absorb, sig, target)
     dxy = a * (nxx + nyy - tr)
-    _pair(fo, 7, c, ux + uy, base + dxy + 2.0 * a * nxy, W[7])
-    _pair(fo, 9, c, ux - uy, base + dxy - 2.0 * a * nxy, W[9])
+    _pair(fo, 7, c, ux + uy, base + dxy + 2.0 * a * nxy, W[7], absorb, sig, target)
+    _pair(fo, 9, c, ux - uy, base + dxy - 2.0 * a * nxy, W[9], absorb, sig, target)
     dxz = a * (nxx + nzz - tr)
-    _pair(fo, 11, c, ux + uz, base + dxz + 2.0 * a * nxz, W[11])
-    _pair(fo, 13, c, ux - uz, base + dxz - 2.0 * a * nxz, W[13])
+    _pair(fo, 11, c, ux + uz, base + dxz + 2.0 * a * nxz, W[11], absorb, sig, target)
+    _pair(fo, 13, c, ux - uz, base + dxz - 2.0 * a * nxz, W[13], absorb, sig, target)
     dyz = a * (nyy + nzz - tr)
-    _pair(fo, 15, c, uy + uz, base + dyz + 2.0 * a * nyz, W[15])
-    _pair(fo, 17, c, uy - uz, base + dyz - 2.0 * a * nyz, W[17])
+    _pair(fo, 15, c, uy + uz, base + dyz + 2.0 * a * nyz, W[15], absorb, sig, target)
+    _pair(fo, 17, c, uy - uz, base + dyz - 2.0 * a * nyz, W[17], absorb, sig, target)
 
 
 @njit(**_JIT, inline="always")
-def _pair(fo, q, c, cu, even, w):
+def _pair(fo, q, c, cu, even, w, absorb, sig, target):
     """Populations ``q`` (velocity c, ``cu = c.u``) and ``q + 1`` (velocity -c) from the
     part ``even`` that is the same for both."""
     even = even + 4.5 * cu * cu
-    fo[q, c] = w * (even + 3.0 * cu)
-    fo[q + 1, c] = w * (even - 3.0 * cu)
+    _put(fo, q, c, w * (even + 3.0 * cu), absorb, sig, target)
+    _put(fo, q + 1, c, w * (even - 3.0 * cu), absorb, sig, target)
 
 
 @njit(**_JIT, inline="always")
-def _absorb(fo, c, sig, target):
-    for q in range(Q):
-        fo[q, c] += sig * (target[q] - fo[q, c])
+def _put(fo, q, c, post, absorb, sig, target):
+    """Store a post-collision population; in the sponge, relaxed towards ``target``."""
+    if absorb:
+        post += sig * (target[q] - post)
+    fo[q, c] = post
 
 
-@njit(**_JIT)
+@njit(**_JIT, inline="always")
 def _interior_run(fi, fo, tau0, sponge, k, j, i0, i1, rk, rzm, rzp, nx, c_smag, absorb, target):
     """Cells i0..i1-1 of row (k, j), all interior: plain pulls. ``fi``/``fo`` are the
     states flattened to ``(19, cells)``; ``rk``, ``rzm``, ``rzp`` the flat offsets of row j
-    in the planes k, k - 1 and k + 1 (wrapped when the span is periodic)."""
+    in the planes k, k - 1 and k + 1 (wrapped when the span is periodic). Inlined with a
+    constant ``absorb`` (FLUID or SPONGE runs): measured 9 % faster than testing per cell."""
     for i in range(i0, i1):
         c = rk + i
         _collide(fo, c, fi[0, c], fi[1, c - 1], fi[2, c + 1], fi[3, c - nx], fi[4, c + nx],
@@ -245,9 +249,8 @@ def _interior_run(fi, fo, tau0, sponge, k, j, i0, i1, rk, rzm, rzp, nx, c_smag, 
                  fi[9, c + nx - 1], fi[10, c - nx + 1], fi[11, rzm + i - 1],
                  fi[12, rzp + i + 1], fi[13, rzp + i - 1], fi[14, rzm + i + 1],
                  fi[15, rzm + i - nx], fi[16, rzp + i + nx], fi[17, rzp + i - nx],
-                 fi[18, rzm + i + nx], tau0[k, j, i], c_smag)
-        if absorb:
-            _absorb(fo, c, sponge[k, j, i], target)
+                 fi[18, rzm + i + nx], tau0[k, j, i], c_smag, absorb,
+                 sponge[k, j, i] if absorb else 0.0, target)
 
 
 @njit(**_JIT)
@@ -258,9 +261,7 @@ def _edge_cell(fin, fo, kind, tau0, sponge, k, j, i, c, uin_x, uin_y, ramp, c_sm
         fl[q] = _pull_edge(fin, kind, q, k, j, i, uin_x, uin_y, ramp, top_noslip, periodic)
     _collide(fo, c, fin[0, k, j, i], fl[1], fl[2], fl[3], fl[4], fl[5], fl[6], fl[7],
              fl[8], fl[9], fl[10], fl[11], fl[12], fl[13], fl[14], fl[15], fl[16], fl[17],
-             fl[18], tau0[k, j, i], c_smag)
-    if sponge[k, j, i] > 0.0:
-        _absorb(fo, c, sponge[k, j, i], target)
+             fl[18], tau0[k, j, i], c_smag, sponge[k, j, i] > 0.0, sponge[k, j, i], target)
 
 
 @njit(**_JIT)
@@ -287,8 +288,13 @@ def _kernel(fin, fout, kind, tau0, sponge, uin_x, uin_y, ramp, c_smag, top_nosli
                     end = i + 1
                     while end < nx and kind[k, j, end] == kd:
                         end += 1
-                    _interior_run(fi, fo, tau0, sponge, k, j, i, end, rk, rzm, rzp, nx, c_smag,
-                                  kd == SPONGE, target)
+                    # Two copies of the run, the sponge's test folded away in each.
+                    if kd == FLUID:
+                        _interior_run(fi, fo, tau0, sponge, k, j, i, end, rk, rzm, rzp, nx,
+                                      c_smag, False, target)
+                    else:
+                        _interior_run(fi, fo, tau0, sponge, k, j, i, end, rk, rzm, rzp, nx,
+                                      c_smag, True, target)
                     i = end
                     continue
                 if kd == EDGE:
