@@ -23,11 +23,20 @@ from uavflow.evaluate.pilots import FlightState, LearnedPilot, Pilot, PilotOutpu
 from uavflow.evaluate.report import compare_runs, plot_result, plot_run
 from uavflow.evaluate.runner import EvalResult, run_episodes
 from uavflow.evaluate.selection import VALIDATION_SEED, select_checkpoint
-from uavflow.evaluate.stats import OUTCOMES, Rate, outcome_rates, summarise, wilson_interval
+from uavflow.evaluate.stats import (
+    OUTCOMES,
+    Contrast,
+    Rate,
+    outcome_rates,
+    summarise,
+    welch_contrast,
+    wilson_interval,
+)
 
 __all__ = [
     "BASELINES",
     "OUTCOMES",
+    "Contrast",
     "VALIDATION_SEED",
     "EvalResult",
     "FlightState",
@@ -50,6 +59,7 @@ __all__ = [
     "run_episodes",
     "select_checkpoint",
     "summarise",
+    "welch_contrast",
     "wilson_interval",
     "write_result",
 ]

@@ -96,3 +96,44 @@ def summarise(table: Mapping[str, np.ndarray]) -> dict[str, Any]:
         },
     }
     return summary
+
+
+@dataclass(frozen=True)
+class Contrast:
+    """A linear contrast of group means (a difference, or a difference of differences) with
+    its Welch 95% interval: ``estimate`` in [low, high], ``df`` Welch-Satterthwaite degrees
+    of freedom (None, and an infinite interval, when a group has fewer than 2 values)."""
+
+    estimate: float
+    low: float
+    high: float
+    df: float | None
+
+    def as_dict(self) -> dict[str, float | None]:
+        return {"estimate": self.estimate, "low": self.low, "high": self.high, "df": self.df}
+
+
+def welch_contrast(groups: Sequence[Sequence[float]], weights: Sequence[float],
+                   level: float = 0.95) -> Contrast:
+    """``sum(w_i * mean_i)`` over independent groups (e.g. per-seed success rates) with the
+    Welch interval: variance ``sum(w_i^2 s_i^2 / n_i)``, t quantile at the
+    Welch-Satterthwaite degrees of freedom. Weights (1, -1) give the difference of two means
+    (Welch's t interval); (1, -1, -1, 1) the interaction of a 2 x 2 design."""
+    from scipy.stats import t as student_t
+
+    if len(groups) != len(weights) or not groups:
+        raise ValueError("one weight per group, at least one group")
+    values = [np.asarray(g, dtype=np.float64) for g in groups]
+    if any(v.size == 0 for v in values):
+        raise ValueError("every group needs at least one value")
+    estimate = float(sum(w * v.mean() for w, v in zip(weights, values, strict=True)))
+    if any(v.size < 2 for v in values):
+        return Contrast(estimate, -math.inf, math.inf, None)
+    parts = [w * w * v.var(ddof=1) / v.size for w, v in zip(weights, values, strict=True)]
+    var = float(sum(parts))
+    if var == 0.0:  # every group constant: no spread to test against
+        return Contrast(estimate, estimate, estimate, math.inf)
+    df = var * var / sum(p * p / (v.size - 1) for p, v in zip(parts, values, strict=True)
+                         if p > 0.0)
+    half = float(student_t.ppf(0.5 + level / 2, df)) * math.sqrt(var)
+    return Contrast(estimate, estimate - half, estimate + half, float(df))

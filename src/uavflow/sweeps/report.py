@@ -268,6 +268,88 @@ def runs_table(cells: list[Cell]) -> list[str]:
     return lines
 
 
+#: The decision rule of benchmarks/results/paper_claim_plan.md, on the Welch 95% interval of
+#: a difference of mean per-seed SRs: above +1 point resolves "higher", below -1 point
+#: "lower", inside [-2, +2] points "no difference that matters", anything else is unresolved.
+RESOLVED, EQUIVALENT = 0.01, 0.02
+
+
+def verdict(c: Any) -> str:
+    """The plan's reading of a :class:`~uavflow.evaluate.Contrast` of success rates."""
+    if c.df is None:
+        return "unresolved (a side has < 2 seeds)"
+    if c.low > RESOLVED:
+        return "higher"
+    if c.high < -RESOLVED:
+        return "lower"
+    if -EQUIVALENT <= c.low and c.high <= EQUIVALENT:
+        return "no difference that matters"
+    return "unresolved"
+
+
+def _seed_rates(cell: Cell) -> list[float]:
+    return [r["success"]["rate"] for r in sorted(cell.rows, key=lambda r: r["seed"])]
+
+
+def comparisons(cells: list[Cell]) -> list[dict[str, Any]]:
+    """Differences of mean per-seed test SR, with Welch 95% intervals: every two agents on
+    the same settings, the same agent on two settings that differ in one key, and for every
+    2 x 2 (two agents x a key with two values) the interaction (how much the agents'
+    difference changes with the key)."""
+    from uavflow.evaluate import welch_contrast
+
+    done = [c for c in cells if c.rows]
+    by_key = {(c.algo, json.dumps(c.overrides, sort_keys=True), c.flow): c for c in done}
+    out: list[dict[str, Any]] = []
+
+    def add(kind: str, label: str, groups: list[Cell], weights: list[float]) -> None:
+        c = welch_contrast([_seed_rates(g) for g in groups], weights)
+        out.append({"kind": kind, "label": label, "cells": [g.label for g in groups],
+                    "weights": weights, "seeds": [len(g.rows) for g in groups],
+                    **c.as_dict(), "verdict": verdict(c)})
+
+    order = {a: i for i, a in enumerate(ALGOS)}
+    same_setting = []  # (cell, cell) of one agent whose settings differ in one key
+    for i, a in enumerate(done):
+        for b in done[i + 1:]:
+            if a.overrides == b.overrides and a.flow == b.flow and a.algo != b.algo:
+                first, second = sorted((a, b), key=lambda c: order.get(c.algo, 99))
+                add("agents", f"{first.label} - {second.label}", [first, second], [1, -1])
+            elif a.algo == b.algo and a.flow == b.flow and _differ_in_one(a, b):
+                same_setting.append((a, b))
+                add("setting", f"{b.label} - {a.label}", [b, a], [1, -1])
+    for c0, c1 in same_setting:  # the interaction with every other agent run on both
+        for other in sorted({c.algo for c in done} - {c0.algo},
+                            key=lambda x: order.get(x, 99)):
+            if order.get(other, 99) < order.get(c0.algo, 99):
+                continue  # each pair of agents once, the first in ALGOS order leading
+            d0 = by_key.get((other, json.dumps(c0.overrides, sort_keys=True), c0.flow))
+            d1 = by_key.get((other, json.dumps(c1.overrides, sort_keys=True), c1.flow))
+            if d0 is not None and d1 is not None:
+                add("interaction", f"({c1.label} - {d1.label}) - ({c0.label} - {d0.label})",
+                    [c1, d1, c0, d0], [1, -1, -1, 1])
+    return out
+
+
+def _differ_in_one(a: Cell, b: Cell) -> bool:
+    """The two cells set the same keys and differ in the value of exactly one."""
+    return set(a.overrides) == set(b.overrides) and sum(
+        a.overrides[k] != b.overrides[k] for k in a.overrides) == 1
+
+
+def comparisons_table(rows: list[dict[str, Any]]) -> list[str]:
+    if not rows:
+        return []
+    lines = ["| comparison | seeds | difference of mean SR (points) | Welch 95% interval | "
+             "df | reading |", "|---|---|---:|---|---:|---|"]
+    for r in rows:
+        df = "-" if r["df"] is None else f"{r['df']:.1f}"
+        lines.append(f"| {r['label']} | {' / '.join(map(str, r['seeds']))} "
+                     f"| {100 * r['estimate']:+.1f} | [{100 * r['low']:+.1f}, "
+                     f"{100 * r['high']:+.1f}] | {df} | {r['verdict']} |")
+    return lines
+
+
 def method_text(plan: EvalPlan, what: str) -> str:
     return (
         f"Test: {plan.episodes} episodes on {what}, eval seed {plan.seed}, {plan.num_envs} "
@@ -293,8 +375,18 @@ def markdown(title: str, plan: EvalPlan, cells: list[Cell], baselines: list[dict
         *main_table(cells, baselines),
         "", "Mean over seeds = the pooled rate of all seeds' episodes (equal episode "
         "counts); its interval counts episode noise only.", "",
-        "## Runs", "", *runs_table(cells),
     ]
+    compared = comparisons_table(comparisons(cells))
+    if compared:
+        lines += [
+            "## Comparisons", "",
+            "Differences of the mean per-seed test SR (each seed's 1000 test episodes give "
+            "one value), with Welch 95% intervals over seeds; the reading follows the decision "
+            f"rule of `benchmarks/results/paper_claim_plan.md`: above +{100 * RESOLVED:.0f} "
+            f"point = higher, below -{100 * RESOLVED:.0f} = lower, inside "
+            f"±{100 * EQUIVALENT:.0f} = no difference that matters, else unresolved.", "",
+            *compared, ""]
+    lines += ["## Runs", "", *runs_table(cells)]
     if len({r["flow"] for r in rows}) > 1:
         lines += ["", "**Warning:** the runs were evaluated on different flow records."]
     if figure is not None:
@@ -438,6 +530,7 @@ def sweep_report(sweep_dir: str | Path, episodes: int = TEST_EPISODES,
         "selection": {"candidates": plan.candidates, "episodes": plan.select_episodes,
                       "seed": 2_000_003},
         **cells_json(list(cells.values()), baselines),
+        "comparisons": comparisons(list(cells.values())),
         "files": {"markdown": str(out / "report.md"), "json": str(out / "report.json"),
                   "figure": str(fig) if fig else None},
     }
