@@ -155,6 +155,7 @@ class TD3Agent(Agent):
         self.critic_target = carve(self.target[n_actor:], critic_shapes)
         self.q1_layers = with_views([(w[:1], b[:1]) for w, b, *_ in self.critic_layers])
         self.q1_action_w = self.q1_layers[0][0][:, :, self.obs_dim:]
+        self._q1_seed = torch.full((1, config.batch_size, 1), -1.0 / config.batch_size)
         with torch.random.fork_rng(devices=[]):  # the initial weights of nn.Linear, as before
             torch.manual_seed(seed)
             self.actor = mlp([self.obs_dim, *hidden, self.act_dim], nn.Tanh())
@@ -220,7 +221,7 @@ class TD3Agent(Agent):
         def mean(values: list[torch.Tensor]) -> float:
             return torch.stack(values).double().mean().item() if values else 0.0
 
-        losses = {"critic_loss": mean(critic_losses), "q_mean": mean(q_means),
+        losses = {"critic_loss": mean(critic_losses) / cfg.batch_size, "q_mean": mean(q_means),
                   "actor_loss": mean(actor_losses), "updates": float(self.updates)}
         return {"iteration": self.iteration, "env_steps": self.env_steps,
                 **summarize(episodes, self.names), **self.window.stats(), **losses}
@@ -244,27 +245,26 @@ class TD3Agent(Agent):
             both = ((both.double() - shift) / scale).clamp_(
                 -self.normalizer.clip, self.normalizer.clip).float()
         o, o2 = both[:, :d], both[:, d:]
-        a, r, term = rows[:, 2 * d:-2], rows[:, -2], rows[:, -1]
+        a, r, term = rows[:, 2 * d:-2], rows[:, -2:-1], rows[:, -1:]
         noise = torch.randn(a.shape, generator=self.gen) * cfg.target_noise
         pi2 = mlp_forward(self.actor_target, o2.unsqueeze(0))[-1][0].tanh_()
         a2 = (pi2 + noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)).clamp_(-1.0, 1.0)
         q_t = mlp_forward(self.critic_target, torch.cat([o2, a2], 1).expand(2, -1, -1))[-1]
-        target = r + cfg.gamma * (1.0 - term) * torch.min(q_t[0, :, 0], q_t[1, :, 0])
+        target = r + cfg.gamma * (1.0 - term) * q_t.amin(0)  # (B, 1)
         acts = mlp_forward(self.critic_layers, torch.cat([o, a], 1).expand(2, -1, -1))
-        err = acts[-1] - target[:, None]  # (2, B, 1)
+        err = acts[-1] - target  # (2, B, 1)
         # loss = mean((q1 - y)^2) + mean((q2 - y)^2)
         mlp_backward(self.critic_layers, acts, err * (2.0 / batch), self.critic_grads)
         self.critic_opt.step()
         self.updates += 1
-        critic_losses.append(err.square().sum() / batch)
+        critic_losses.append(err.square().sum())  # / batch: once per iteration
         q_means.append(acts[-1][0].mean())
         if self.updates % cfg.policy_delay == 0:
             a_acts = mlp_forward(self.actor_layers, o.unsqueeze(0))
             pi = a_acts[-1].tanh()
             q_acts = mlp_forward(self.q1_layers, torch.cat([o.unsqueeze(0), pi], 2))
             # loss = -mean(Q1(o, pi(o))): critic frozen, gradient to the action only
-            g_pi = mlp_backward(self.q1_layers, q_acts, torch.full_like(q_acts[-1], -1.0 / batch),
-                                None, self.q1_action_w)
+            g_pi = mlp_backward(self.q1_layers, q_acts, self._q1_seed, None, self.q1_action_w)
             mlp_backward(self.actor_layers, a_acts, g_pi * (1.0 - pi * pi), self.actor_grads)
             self.actor_opt.step()
             self.target.lerp_(self.params, cfg.tau)
