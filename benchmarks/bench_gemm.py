@@ -104,3 +104,26 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+class GemmBoundIterations:
+    """Stands in for a TD3 agent in ``bench_train``'s round-robin: an "iteration" of
+    ``steps_per_iteration`` env steps runs the GEMMs of its updates alone, so its steps/s is
+    the GEMM bound measured in the same rounds as the agents."""
+
+    def __init__(self, config: TD3Config, obs_dim: int, act_dim: int,
+                 steps_per_iteration: int = 1000) -> None:
+        self.critic_step, self.actor_step = _products(config, obs_dim, act_dim)
+        self.config, self.steps_per_iteration = config, steps_per_iteration
+        self.env_steps = 0
+        self.env = type("NoEnv", (), {"num_envs": config.num_envs})()
+
+    def train_iteration(self) -> None:
+        updates = round(self.steps_per_iteration * self.config.updates_per_step)
+        for k in range(updates):
+            for fn, args, out in self.critic_step:
+                fn(*args, out=out)
+            if (k + 1) % self.config.policy_delay == 0:
+                for fn, args, out in self.actor_step:
+                    fn(*args, out=out)
+        self.env_steps += self.steps_per_iteration

@@ -28,6 +28,8 @@ from uavflow.agents import agent_preset, make_agent
 from uavflow.envs import EnvConfig, UrbanFlowEnv, UrbanFlowVectorEnv
 from uavflow.flow.dataset import open_flow
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_gemm import GemmBoundIterations  # noqa: E402
 
 #: The last commit before the fused PPO+LSTM network (issue 14): "today's" implementation.
 LSTM_BASELINE = "bfc34637b9ddb6281d83b433ad1376f4c75853e6"
@@ -79,7 +81,7 @@ def bench_ours(agents: dict, rounds: int) -> list[dict]:
     rows = []
     for (algo, preset, threads), r in rates.items():
         agent = agents[(algo, preset, threads)][0]
-        name = algo if algo.startswith(("sb3", "today")) else f"uavflow {algo}"
+        name = algo if algo.startswith(("sb3", "today", "GEMM")) else f"uavflow {algo}"
         rows.append({"agent": name, "preset": preset, "threads": threads,
                      "envs": agent.env.num_envs, "steps_per_iteration": agent.steps_per_iteration,
                      "steps_per_s": float(np.median(r)), "min": min(r), "max": max(r)})
@@ -130,12 +132,18 @@ def main() -> None:
     env_config = EnvConfig.preset("default")
     agents = {}
     for algo, preset in (("ppo", "default"), ("ppo-lstm", "default"), ("td3", "default"),
-                         ("ppo", "paper"), ("ppo-lstm", "paper")):
+                         ("ppo", "paper"), ("ppo-lstm", "paper"), ("td3", "paper")):
         agents[(algo, preset, 1)] = (make_ours(algo, preset, flow, env_config), 1)
     today = f"today ppo-lstm ({args.lstm_baseline[:7]})"
     old = agents_at(args.lstm_baseline)
     for preset in ("default", "paper"):
         agents[(today, preset, 1)] = (make_ours("ppo-lstm", preset, flow, env_config, old), 1)
+    today_td3 = f"today td3 ({args.lstm_baseline[:7]})"
+    for preset in ("default", "paper"):  # TD3 beside its own GEMM bound (bench_gemm.py)
+        agents[(today_td3, preset, 1)] = (make_ours("td3", preset, flow, env_config, old), 1)
+        td3 = agents[("td3", preset, 1)][0]
+        agents[("GEMM bound of td3", preset, 1)] = (GemmBoundIterations(
+            td3.config, td3.obs_dim, td3.act_dim, td3.steps_per_iteration), 1)
     if not args.skip_sb3:
         agents[("sb3-contrib RecurrentPPO", "default", 1)] = (
             RecurrentPPOIterations(flow, env_config), 1)
@@ -173,6 +181,12 @@ def main() -> None:
                  f"{1e6 / lstm_p:.1f} s per 1M env steps, a 61M-step run "
                  f"{61e6 / lstm_p / 3600:.2f} h (today's {1e6 / by[(today, 'paper', 1)]:.1f} s,"
                  f" {61e6 / by[(today, 'paper', 1)] / 3600:.2f} h)")
+    for preset, goal in (("paper", 330), ("default", 1200)):
+        td3, bound = by[("uavflow td3", preset, 1)], by[("GEMM bound of td3", preset, 1)]
+        lines.append(f"TD3 `{preset}` ({agent_preset('td3', preset).updates_per_step:g} "
+                     f"updates/step): {td3:,.0f} steps/s (target >= {goal}), "
+                     f"{td3 / by[(today_td3, preset, 1)]:.2f}x today's, {td3 / bound:.2f} of "
+                     f"its GEMM bound ({bound:,.0f} steps/s, the same rounds)")
     if ("sb3-contrib RecurrentPPO", "default", 1) in by:
         ratio = lstm / by[("sb3-contrib RecurrentPPO", "default", 1)]
         lines.append(f"PPO+LSTM / RecurrentPPO: {ratio:.1f}x (target >= 30x)")
