@@ -100,9 +100,9 @@ class Collector:
         self._len += valid
         done = valid & (terminated | truncated)
         if done.any():
-            codes = _outcomes(info, done, terminated)
-            for i in np.flatnonzero(done):
-                self.episodes.append(Episode(float(self._ret[i]), int(self._len[i]), codes[i]))
+            idx = np.flatnonzero(done)
+            self.episodes.extend(map(Episode, self._ret[idx].tolist(), self._len[idx].tolist(),
+                                     _outcomes(info, idx, terminated)))
             self._ret[done] = 0.0
             self._len[done] = 0
         self.obs = obs
@@ -113,11 +113,12 @@ class Collector:
         return out
 
 
-def _outcomes(info: dict, done: np.ndarray, terminated: np.ndarray) -> list[int]:
-    """Outcome codes from vector infos; without them: 1 (success) if terminated, else 4."""
+def _outcomes(info: dict, idx: np.ndarray, terminated: np.ndarray) -> list[int]:
+    """Outcome codes of sub-envs ``idx`` from vector infos; without them: 1 (success) if
+    terminated, else 4."""
     if "outcome" in info:
-        return [int(c) for c in np.asarray(info["outcome"])]
-    return [1 if t else 4 for t in terminated]
+        return np.asarray(info["outcome"])[idx].astype(np.int64).tolist()
+    return np.where(terminated[idx], 1, 4).tolist()
 
 
 def summarize(episodes: list[Episode], names: dict[int, str]) -> dict[str, float]:
