@@ -195,3 +195,16 @@ def test_old_layout_checkpoints_convert_on_load():
     again = make_agent(config, env, seed=1)
     again.load_state_dict(new)
     assert torch.equal(again.params, agent.params) and torch.equal(again.target, agent.target)
+
+
+def test_same_seed_same_weights_and_metrics():
+    config = CONFIG.model_copy(update={"updates_per_step": 0.5})
+    runs = []
+    for seed in (1, 1, 2):
+        agent = make_agent(config, ReachEnv(config.num_envs, seed=0), seed=seed)
+        metrics = [agent.train_iteration() for _ in range(2)]
+        runs.append((agent.params.clone(), agent.target.clone(), metrics))
+    assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
+    assert repr(runs[0][2]) == repr(runs[1][2])  # repr: nan == nan
+    assert runs[0][2][1]["updates"] - runs[0][2][0]["updates"] == 80 * 0.5  # the UTD ratio
+    assert not torch.equal(runs[0][0], runs[2][0])
