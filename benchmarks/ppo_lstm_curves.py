@@ -39,13 +39,12 @@ def curve(agents, flow, seed: int, steps: int) -> tuple[list[tuple[int, float]],
     return points, time.perf_counter() - t0
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=300_000)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--baseline", default=LSTM_BASELINE, help="git revision of today's")
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/ppo_lstm_curves"))
-    args = parser.parse_args()
+def late(run: dict, steps: int) -> float:
+    """Mean rolling success rate over the iterations in the last quarter of the run."""
+    return float(np.mean([sr for s, sr in run["points"] if s > 3 * steps // 4]))
+
+
+def train_all(args) -> list[dict]:
     torch.set_num_threads(1)
     flow = open_flow(default_flow_path("train"))
     impls = {f"today ({args.baseline[:7]})": agents_at(args.baseline), "fused": current}
@@ -55,23 +54,47 @@ def main() -> None:
             points, wall = curve(agents, flow, seed, args.steps)
             runs.append({"impl": name, "seed": seed, "points": points, "wall_s": wall})
             print(name, seed, f"final SR {points[-1][1]:.3f}  {wall:.0f} s", flush=True)
+    return runs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=300_000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--baseline", default=LSTM_BASELINE, help="git revision of today's")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/ppo_lstm_curves"))
+    parser.add_argument("--from-json", type=Path, nargs="+",
+                        help="rebuild the table from these earlier runs' JSON (no training)")
+    args = parser.parse_args()
+    if args.from_json:
+        runs = [r for f in args.from_json for r in json.loads(f.read_text())]
+        args.seeds = sorted({r["seed"] for r in runs})
+    else:
+        runs = train_all(args)
+    impls = list(dict.fromkeys(r["impl"] for r in runs))
     marks = [args.steps // 4, args.steps // 2, 3 * args.steps // 4, args.steps]
     lines = ["# PPO+LSTM learning curves: today's vs fused", "",
              f"`default` preset, {args.steps:,} env steps, seeds {args.seeds}; rolling training "
-             "success rate (last 100 episodes) at the first iteration past each mark. "
-             "Command: `.venv/bin/python benchmarks/ppo_lstm_curves.py`", "",
-             "| impl | seed | " + " | ".join(f"{m:,}" for m in marks) + " | wall s |",
-             "|---|---:|" + "---:|" * (len(marks) + 1)]
+             "success rate (last 100 episodes) at the first iteration past each mark, and its "
+             "mean over the iterations of the last quarter. Wall times are of a shared, busy "
+             "machine (see bench_train.py for speed). Command: "
+             "`.venv/bin/python benchmarks/ppo_lstm_curves.py`", "",
+             "| impl | seed | " + " | ".join(f"{m:,}" for m in marks) + " | last quarter "
+             "| wall s |", "|---|---:|" + "---:|" * (len(marks) + 2)]
     for r in runs:
         at = [next(sr for s, sr in r["points"] if s >= m) for m in marks]
         lines.append(f"| {r['impl']} | {r['seed']} | " + " | ".join(f"{v:.2f}" for v in at)
-                     + f" | {r['wall_s']:.0f} |")
+                     + f" | {late(r, args.steps):.2f} | {r['wall_s']:.0f} |")
+    lines.append("")
     for name in impls:
         final = [r["points"][-1][1] for r in runs if r["impl"] == name]
-        lines.append(f"\n{name}: final SR mean {np.mean(final):.3f}, min {min(final):.3f}, "
-                     f"max {max(final):.3f}")
+        lq = [late(r, args.steps) for r in runs if r["impl"] == name]
+        lines.append(f"- {name}: final SR mean {np.mean(final):.3f} (min {min(final):.2f}, max "
+                     f"{max(final):.2f}, seed std {np.std(final, ddof=1):.3f}); last-quarter "
+                     f"mean {np.mean(lq):.3f} (seed std {np.std(lq, ddof=1):.3f})")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(runs))
+    if not args.from_json:
+        args.out.with_suffix(".json").write_text(json.dumps(runs))
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
