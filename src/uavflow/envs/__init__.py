@@ -6,6 +6,8 @@ entry points, so it stays cheap (numba and the kernels load on first use):
 - ``"uavflow/UrbanFlow-v0"``: :class:`UrbanFlowEnv`, with ``vector_entry_point``
   :class:`UrbanFlowVectorEnv` for ``gymnasium.make_vec(...,
   vectorization_mode="vector_entry_point")``.
+- ``"uavflow/UrbanFlow3D-v0"``: :class:`uavflow.envs.urban3d.UrbanFlow3DEnv` (3D flight in a
+  3D record), with ``vector_entry_point`` :class:`uavflow.envs.urban3d.UrbanFlow3DVectorEnv`.
 - ``"uavflow/Zermelo-v0"``: :class:`uavflow.envs.zermelo.ZermeloEnv`, with
   ``vector_entry_point`` :class:`uavflow.envs.zermelo.ZermeloVectorEnv`.
 """
@@ -19,6 +21,9 @@ from gymnasium.envs.registration import register, registry
 _EXPORTS = {
     "UrbanFlowEnv": "uavflow.envs.urban",
     "UrbanFlowVectorEnv": "uavflow.envs.vector",
+    "UrbanFlow3DEnv": "uavflow.envs.urban3d",
+    "UrbanFlow3DVectorEnv": "uavflow.envs.urban3d",
+    "EnvConfig3D": "uavflow.envs.config3d",
     "EnvConfig": "uavflow.envs.config",
     "RewardConfig": "uavflow.envs.config",
     "SensorConfig": "uavflow.envs.config",
@@ -32,6 +37,8 @@ __all__ = sorted(_EXPORTS)
 _ENVS = {
     "uavflow/UrbanFlow-v0": ("uavflow.envs.urban:UrbanFlowEnv",
                              "uavflow.envs.vector:UrbanFlowVectorEnv"),
+    "uavflow/UrbanFlow3D-v0": ("uavflow.envs.urban3d:UrbanFlow3DEnv",
+                               "uavflow.envs.urban3d:UrbanFlow3DVectorEnv"),
     "uavflow/Zermelo-v0": ("uavflow.envs.zermelo:ZermeloEnv",
                            "uavflow.envs.zermelo:ZermeloVectorEnv"),
 }

@@ -52,6 +52,23 @@ def _area_hits_shapes(area: Area, rects: np.ndarray, circles: np.ndarray) -> boo
     return False
 
 
+def start_frame_range(max_steps: int, dt: float, start_frames: tuple[int, int] | None,
+                      nt: int, frame_dt: float, time_mode: str) -> tuple[int, int]:
+    """The half-open range of start frames: every episode lies wholly inside the record
+    unless it wraps around a record periodic in time (shared by the 2D and 3D envs)."""
+    span = 0 if nt == 1 else math.ceil(max_steps * dt / frame_dt - 1e-9)
+    last = nt if time_mode == "wrap" or nt == 1 else nt - span
+    if last < 1:
+        raise ConfigError(f"an episode spans {span} frames ({max_steps} steps of "
+                          f"{dt:g}), more than the record's {nt}")
+    f0, f1 = start_frames if start_frames is not None else (0, last)
+    if f1 > last:
+        raise ConfigError(f"start_frames {start_frames}: an episode from frame "
+                          f"{f1 - 1} would run past the record's last frame {nt - 1} "
+                          f"(it spans {span} frames); the largest end is {last}")
+    return f0, f1
+
+
 class EnvCore:
     """N urban-navigation environments: packed parameters, state arrays, kernel calls."""
 
@@ -134,19 +151,8 @@ class EnvCore:
         self.terms = np.zeros((n, N_TERMS))
 
     def _start_frames(self, cfg: EnvConfig, f: FlowField) -> tuple[int, int]:
-        """The half-open range of start frames: every episode lies wholly inside the record
-        unless it wraps around a record periodic in time."""
-        span = 0 if f.nt == 1 else math.ceil(cfg.max_steps * self.dt / f.dt - 1e-9)
-        last = f.nt if self.time_mode == "wrap" or f.nt == 1 else f.nt - span
-        if last < 1:
-            raise ConfigError(f"an episode spans {span} frames ({cfg.max_steps} steps of "
-                              f"{self.dt:g}), more than the record's {f.nt}")
-        f0, f1 = cfg.start_frames if cfg.start_frames is not None else (0, last)
-        if f1 > last:
-            raise ConfigError(f"start_frames {cfg.start_frames}: an episode from frame "
-                              f"{f1 - 1} would run past the record's last frame {f.nt - 1} "
-                              f"(it spans {span} frames); the largest end is {last}")
-        return f0, f1
+        return start_frame_range(cfg.max_steps, self.dt, cfg.start_frames, f.nt, f.dt,
+                                 self.time_mode)
 
     # -- episodes ---------------------------------------------------------------
     def reset(self, mask: np.ndarray, seeds: Sequence[int] | None,

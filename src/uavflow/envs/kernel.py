@@ -207,6 +207,14 @@ def _segment_outcome(x0: float, y0: float, x: float, y: float, seg: float, d: fl
     s_hit = cast_ray(x0, y0, ux, uy, rects, circles, False, 0.0, np.inf)
     s_out = _exit_distance(x0, y0, ux, uy, xmin, xmax, ymin, ymax) if outside else np.inf
     s_tgt = 0.0 if d <= radius else ray_circle(x0, y0, ux, uy, tx, ty, radius)
+    return first_event(seg, s_hit, s_out, s_tgt, outside)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def first_event(seg: float, s_hit: float, s_out: float, s_tgt: float, outside: bool) -> int:
+    """The outcome of a step's segment of length ``seg`` from the distances along it to the
+    first obstacle hit, the domain exit and the target (inf when not met); ties go to
+    crash, then out of bounds (shared by the 2D and 3D envs)."""
     if s_hit <= seg and s_hit <= s_out and s_hit <= s_tgt:
         return CRASH
     if outside and s_out <= s_tgt:

@@ -215,7 +215,7 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
             raise UavflowError("step() called after the episode ended (or before the first "
                                "reset); call reset() first")
         core = self.core
-        core.step(np.asarray(action, dtype=np.float64).reshape(1, 2))
+        core.step(np.asarray(action, dtype=np.float64).reshape(1, -1))
         info: dict[str, Any] = {
             "reward_terms": {k: float(v[0]) for k, v in core.reward_terms().items()}}
         if core.ended[0]:

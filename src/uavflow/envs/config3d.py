@@ -1,0 +1,117 @@
+"""Configuration of the 3D urban navigation environment (``uavflow/UrbanFlow3D-v0``).
+
+The 2D schema lifted to 3D: the same reward model (:class:`~uavflow.envs.config.RewardConfig`,
+its terms generalised as :mod:`uavflow.envs.kernel3d` states), the same time rules, and
+start and target *volumes* instead of areas. Coordinates as in the paper: x streamwise,
+y vertical (ground at y = ymin), z spanwise. Two presets, named as in 2D:
+
+- ``paper``: the 2D ``paper`` constants (reward weights, bounds, target radius, speed cap
+  1.4 v_ref) in 3D; the rays do not see the ground (hitting it is a crash);
+- ``default``: ``paper`` plus the 2D default's changes (rays see the ground, motion sensors,
+  best-direction weight 0.1; see :data:`uavflow.envs.config.DEFAULT_CHANGES`).
+
+Build one with ``EnvConfig3D.preset("default", max_steps=120)`` or
+``EnvConfig3D.load(dict)``; unknown keys are errors.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+from pydantic import Field, ValidationError, model_validator
+
+from uavflow.envs.config import PRESETS, RewardConfig, _merge, _Model
+from uavflow.errors import ConfigError
+
+
+class Volume(_Model):
+    """An axis-aligned box ``x[0] <= x <= x[1]``, likewise y and z (units of h)."""
+
+    x: tuple[float, float]
+    y: tuple[float, float]
+    z: tuple[float, float]
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Volume:
+        if not (self.x[0] <= self.x[1] and self.y[0] <= self.y[1] and self.z[0] <= self.z[1]):
+            raise ValueError(f"volume bounds must be ordered, got x={self.x}, y={self.y}, "
+                             f"z={self.z}")
+        return self
+
+
+class SensorConfig3D(_Model):
+    """The 3D range finders (:data:`uavflow.envs.sensors3d.RAY_DIRS`): the 2D fan of nine
+    in the horizontal plane, two rays ahead inclined by +-``incline`` and one straight down."""
+
+    range: float = Field(2.0, gt=0.0)
+    incline: float = Field(math.pi / 6, gt=0.0, lt=math.pi / 2)  # elevation of the inclined rays
+    ground: bool = False  # rays also hit the plane y = ymin
+    #: Also observe airspeed and ground velocity in the heading frame (forward, left, up) and
+    #: the yaw rate (7 more observations).
+    motion: bool = False
+
+
+class EnvConfig3D(_Model):
+    """Everything the 3D urban navigation environment needs besides the 3D flow record."""
+
+    dt: float | None = Field(None, gt=0.0)  # agent step; None = the record's frame spacing
+    substeps: int = Field(1, ge=1)  # RK4 steps per agent step
+    max_steps: int = Field(100, ge=1)
+    accel_max: float = Field(3.0, gt=0.0)  # a (along the heading) in [-accel_max, accel_max]
+    angular_accel_max: float = Field(math.pi / 4, gt=0.0)  # yaw acceleration bound
+    vertical_accel_max: float = Field(3.0, gt=0.0)  # vertical acceleration bound
+    #: Horizontal airspeed |(vx, vz)| <= factor * flow_speed (the 2D cap, in the horizontal).
+    speed_cap_factor: float = Field(1.4, gt=0.0)
+    #: Vertical airspeed |vy| <= factor * flow_speed (a climb/sink limit, as multirotors have).
+    vertical_speed_cap_factor: float = Field(0.7, gt=0.0)
+    flow_speed: float | None = Field(None, gt=0.0)  # None = the record's v_ref (frozen in runs)
+    speed_cap: float | None = Field(None, gt=0.0)  # absolute horizontal cap (still flow)
+    vertical_speed_cap: float | None = Field(None, gt=0.0)  # absolute vertical cap
+    start_volume: Volume = Volume(x=(-1.8, -1.0), y=(0.2, 1.0), z=(-0.5, 0.5))
+    target_volume: Volume = Volume(x=(2.2, 3.8), y=(0.2, 1.0), z=(-0.5, 0.5))
+    target_radius: float = Field(0.2, gt=0.0)  # the target is a sphere
+    heading_range: tuple[float, float] = (-math.pi / 4, math.pi / 4)
+    initial_speed: float = Field(0.0, ge=0.0)  # horizontal, along the initial heading
+    start_frames: tuple[int, int] | None = None  # as EnvConfig.start_frames
+    time_mode: Literal["clamp", "wrap"] | None = None  # as EnvConfig.time_mode
+    sensors: SensorConfig3D = SensorConfig3D()
+    reward: RewardConfig = RewardConfig()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> EnvConfig3D:
+        if self.heading_range[0] > self.heading_range[1]:
+            raise ValueError(f"heading_range must be ordered, got {self.heading_range}")
+        if self.start_frames is not None and not 0 <= self.start_frames[0] < self.start_frames[1]:
+            raise ValueError(f"start_frames must satisfy 0 <= lo < hi, got {self.start_frames}")
+        if self.reward.free_distance > self.sensors.range:
+            raise ValueError(f"reward.free_distance ({self.reward.free_distance}) cannot exceed "
+                             f"the sensor range ({self.sensors.range})")
+        return self
+
+    @classmethod
+    def preset(cls, name: str = "default", **overrides: Any) -> EnvConfig3D:
+        """A preset with (nested) overrides, as :meth:`EnvConfig.preset`."""
+        if name not in PRESETS:
+            raise ConfigError(f"unknown env preset {name!r}; choose one of {PRESETS}")
+        base: dict[str, Any] = {}
+        if name == "default":
+            base = {"sensors": {"ground": True, "motion": True},
+                    "reward": {"best_direction": 0.1}}
+        return cls.load(_merge(base, overrides))
+
+    @classmethod
+    def load(cls, data: EnvConfig3D | dict[str, Any] | str | None) -> EnvConfig3D:
+        """An EnvConfig3D from itself, a dict, a preset name, or None (``default``)."""
+        if isinstance(data, EnvConfig3D):
+            return data
+        if data is None:
+            return cls.preset("default")
+        if isinstance(data, str):
+            return cls.preset(data)
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            where = ".".join(str(p) for p in first["loc"]) or "config"
+            raise ConfigError(f"invalid env config at {where}: {first['msg']}") from None
