@@ -108,7 +108,7 @@ def test_whole_updates_match_the_autograd_reference():
     for i, rows in enumerate(batches):
         actor, q = _reference_nets(agent)
         actor_t, q_t = _reference_nets(agent, target=True)
-        pre_actor, pre_target = agent.a.clone(), agent.target.clone()
+        pre_actor, pre_target = agent.actor_params.clone(), agent.target.clone()
         gen_ref = torch.Generator()
         gen_ref.set_state(agent.gen.get_state())
         agent.replay.sample = lambda _gen, _n, rows=rows: rows
@@ -129,7 +129,8 @@ def test_whole_updates_match_the_autograd_reference():
         for g, want in zip(got, _stacked(q, "grad"), strict=True):
             torch.testing.assert_close(g, want, rtol=1e-5, atol=1e-6)
         if i == 0:
-            assert torch.equal(agent.a, pre_actor) and torch.equal(agent.target, pre_target)
+            assert torch.equal(agent.actor_params, pre_actor)
+            assert torch.equal(agent.target, pre_target)
             continue
         _, q_after = _reference_nets(agent)  # the critic after this update's step
         (-q_after[0](torch.cat([o, actor(o)], 1)).mean()).backward()
@@ -181,7 +182,7 @@ def test_old_layout_checkpoints_convert_on_load():
     for key, t in agent.actor.state_dict().items():
         assert torch.equal(t, old["actor"][key])
     # Adam moments: the old per-parameter states, in the flat order
-    n_actor = agent.a.numel()
+    n_actor = agent.actor_params.numel()
     old_c = old["critic_opt"]["state"]
     w0 = agent.critic_layers[0][0]
     m = agent.critic_opt.exp_avg[: w0.numel()].view_as(w0)

@@ -146,9 +146,9 @@ class TD3Agent(Agent):
         n_all = n_actor + sum(math.prod(s) for s in critic_shapes)
         self.params, self.grads, self.target = (torch.zeros(n_all) for _ in range(3))
         # actor then critics: slices of the flat buffers
-        self.a, self.c = self.params[:n_actor], self.params[n_actor:]
-        self.actor_layers = carve(self.a, actor_shapes)
-        self.critic_layers = carve(self.c, critic_shapes)
+        self.actor_params, self.critic_params = self.params[:n_actor], self.params[n_actor:]
+        self.actor_layers = carve(self.actor_params, actor_shapes)
+        self.critic_layers = carve(self.critic_params, critic_shapes)
         self.actor_grads = carve(self.grads[:n_actor], actor_shapes)
         self.critic_grads = carve(self.grads[n_actor:], critic_shapes)
         self.actor_target = carve(self.target[:n_actor], actor_shapes)
@@ -167,8 +167,8 @@ class TD3Agent(Agent):
                 w.copy_(torch.stack([l1.weight, l2.weight]))
                 b.copy_(torch.stack([l1.bias, l2.bias]))
         self.target.copy_(self.params)
-        self.actor_opt = FlatAdam(self.a, self.grads[:n_actor], config.lr_actor)
-        self.critic_opt = FlatAdam(self.c, self.grads[n_actor:], config.lr_critic)
+        self.actor_opt = FlatAdam(self.actor_params, self.grads[:n_actor], config.lr_actor)
+        self.critic_opt = FlatAdam(self.critic_params, self.grads[n_actor:], config.lr_critic)
         self.replay = ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim)
         self.updates = 0
         self.update_debt = 0.0
