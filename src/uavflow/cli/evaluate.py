@@ -67,7 +67,9 @@ EVAL_HELP = (
 def eval_cmd(
     run: Path | None = typer.Argument(None, help="A run directory (runs/<id>)."),
     policy: str | None = typer.Option(
-        None, "--policy", help="Fly a baseline instead of the run's policy: straight, planner."),
+        None, "--policy", help="Fly a baseline instead of the run's policy: straight, planner, "
+                               "or optimal (the time-optimised open-loop controls of each "
+                               "episode, computed once per flow and episode set, cached)."),
     checkpoint: str | None = typer.Option(
         None, "--checkpoint", "-c", show_default=False,
         help="best (the default; last for a run that never evaluated during training), "

@@ -189,13 +189,15 @@ def evaluate_baseline(name: str, flow: str | os.PathLike[str] | FlowField | None
                       env_config: EnvConfig | None = None, episodes: int = DEFAULT_EPISODES,
                       seed: int = 0, num_envs: int = DEFAULT_ENVS,
                       run_dir: str | os.PathLike[str] | None = None) -> EvalResult:
-    """Fly a baseline (``straight``, ``planner``). With ``run_dir``, on that run's evaluation
+    """Fly a baseline (``straight``, ``planner``, or ``optimal``: the optimised open-loop
+    controls of :mod:`uavflow.reference`). With ``run_dir``, on that run's evaluation
     env and flow (paired with the run's own evaluations); else on ``flow`` (default: the
     built-in held-out record) with ``env_config`` (default: the ``default`` preset; on the
     built-in held-out record its ``flow_speed`` is the built-in training record's, as in a
     run trained there)."""
-    if name not in BASELINES:
-        raise UavflowError(f"unknown policy {name!r}; baselines: {', '.join(BASELINES)}")
+    if name not in (*BASELINES, "optimal"):
+        raise UavflowError(f"unknown policy {name!r}; baselines: {', '.join(BASELINES)}, "
+                           "optimal")
     run = None
     if run_dir is not None:
         run = open_run(run_dir)
@@ -220,7 +222,12 @@ def evaluate_baseline(name: str, flow: str | os.PathLike[str] | FlowField | None
             env_config = env_config.model_copy(update={"flow_speed": train.v_ref})
     n = min(num_envs, episodes)
     env = _make_env(field, env_config, n)
-    pilot = make_baseline(name, env)
+    if name == "optimal":  # the reference's optimised controls, flown open-loop (cached)
+        from uavflow.reference.episodes import optimal_pilot
+
+        pilot, _ = optimal_pilot(field, env_config, episodes, seed, num_envs)
+    else:
+        pilot = make_baseline(name, env)
     result = run_episodes(env, pilot, episodes, seed)
     result.meta.update(_meta(field, env_config, seed, episodes, num_envs))
     result.meta["pilot"] = {"kind": "baseline", "name": name,
