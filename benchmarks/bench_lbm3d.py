@@ -11,6 +11,9 @@ Parts (all by default; pick with --parts):
 - ``record``: ``uavflow flow generate -c urban3d`` as a user runs it, in a fresh
   process, with ``--frames`` frames after ``--spinup`` (small by default): wall and CPU
   time, peak RSS, file sizes.
+- ``check``: physical checks on the last ``record`` part's files (velocity 0 in solids,
+  volume flux through every cross-section, unsteadiness behind building 1, spanwise
+  velocity, the slice equal to the volume's z = 0 plane) and a side/top-view figure.
 
 The machine is shared: every timing comes with the load average and CPU time next to
 wall time; the extrapolation uses CPU time (what the run takes on an idle core).
@@ -129,6 +132,81 @@ def bench_record(frames: int, spinup: float) -> dict:
     return facts
 
 
+PROBE = (0.75, 1.0, 0.0)  # behind building 1, at its roof height, centre plane
+
+
+def check_record(out: Path) -> dict:
+    from uavflow.flow.dataset import open_flow, open_flow3d
+
+    vol = open_flow3d(out / "urban3d.nc")
+    cut = open_flow(out / "urban3d_slice.nc")
+    solid = vol.solid.astype(bool)
+    u = vol.u.astype(np.float64)
+    flux = np.trapezoid(np.trapezoid(u, vol.y, axis=2), vol.z, axis=1)  # (time, x)
+    mean = flux.mean(axis=0)
+    faces = np.isclose(vol.x[:, None], vol.obstacles[:, :2].ravel()[None, :]).any(axis=1)
+    i, j, k = (int(np.argmin(abs(a - p))) for a, p in zip((vol.x, vol.y, vol.z), PROBE,
+                                                            strict=True))
+    kz = int(np.flatnonzero(vol.z == 0.0)[0])
+    step = round((cut.x.size - 1) / (vol.x.size - 1))
+    facts = {
+        "frames": vol.nt, "grid_zyx": list(vol.solid.shape), "slice_grid_yx": list(cut.solid.shape),
+        "v_max": vol.v_max, "max_abs_velocity_in_solids": float(max(
+            np.abs(a[:, solid]).max() for a in (vol.u, vol.v, vol.w))),
+        "flux_time_avg_range_off_faces": float(
+            (mean[~faces].max() - mean[~faces].min()) / mean[~faces].mean()),
+        "flux_instantaneous_max_dev": float(np.abs(flux / flux.mean(axis=1, keepdims=True)
+                                                   - 1)[:, ~faces].max()),
+        "probe": PROBE, "probe_v_std": float(vol.v[:, k, j, i].std()),
+        "probe_u_mean": float(vol.u[:, k, j, i].mean()),
+        "probe_w_std": float(vol.w[:, k, j, i].std()),
+        "w_rms": float(np.sqrt(np.mean(vol.w.astype(np.float64) ** 2))),
+        # 0 while the flow keeps the mirror symmetry of the set-up about z = 0
+        "w_rms_centre_plane": float(np.sqrt(np.mean(vol.w[:, kz].astype(np.float64) ** 2))),
+        "w_abs_max": float(np.abs(vol.w).max()),
+        "slice_equals_volume_plane": bool(np.array_equal(cut.u[:, ::step, ::step], vol.u[:, kz])),
+    }
+    print(f"check: {json.dumps(facts)}")
+    _figure(vol, kz, (k, j, i))
+    return facts
+
+
+def _figure(vol, kz: int, probe: tuple[int, int, int]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    jy = int(np.argmin(abs(vol.y - 0.5)))
+    fig, axes = plt.subplots(3, 1, figsize=(8, 9), constrained_layout=True,
+                             height_ratios=(1, 1.2, 0.8))
+    t = vol.nt - 1
+    side = axes[0].pcolormesh(vol.x, vol.y, vol.u[t, kz], cmap="RdBu_r", vmin=-1.5, vmax=2.5,
+                              shading="auto")
+    axes[1].pcolormesh(vol.x, vol.z, vol.u[t, :, jy], cmap="RdBu_r", vmin=-1.5, vmax=2.5,
+                       shading="auto")
+    for x0, x1, y0, y1, z0, z1 in vol.obstacles:
+        axes[0].add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="red", lw=1.5))
+        if y1 >= vol.y[jy]:
+            axes[1].add_patch(Rectangle((x0, z0), x1 - x0, z1 - z0, fill=False, ec="red", lw=1.5))
+    axes[0].set_title(f"side view z = 0 (the paper's plane), t = {vol.time[t]:.2f} h/U: u / U")
+    axes[1].set_title(f"top view y = {vol.y[jy]:.2f} h: u / U")
+    for ax, ylabel in zip(axes[:2], ("y / h", "z / h"), strict=True):
+        ax.set_aspect("equal")
+        ax.set_xlabel("x / h")
+        ax.set_ylabel(ylabel)
+    fig.colorbar(side, ax=axes[:2], shrink=0.7)
+    for name in ("u", "v", "w"):
+        axes[2].plot(vol.time, getattr(vol, name)[(slice(None), *probe)], label=name)
+    axes[2].set_xlabel("t / (h/U), from the end of the spin-up")
+    axes[2].set_ylabel("velocity / U")
+    axes[2].set_title(f"probe at (x, y, z) = {PROBE} (behind building 1)")
+    axes[2].legend(ncol=3, fontsize=8)
+    fig.savefig(RESULTS / "lbm3d_urban_views.png", dpi=110)
+    plt.close(fig)
+
+
 def write_markdown(facts: dict) -> None:
     lines = ["# 3D lattice-Boltzmann generator (D3Q19): speed and memory", "",
              f"Written by `benchmarks/bench_lbm3d.py` on {facts['host']} ({facts['cpus']} CPUs, "
@@ -162,14 +240,32 @@ def write_markdown(facts: dict) -> None:
                   f"- wall {r['wall_s']:.0f} s, CPU {r['cpu_s']:.0f} s, peak RSS "
                   f"**{r['peak_rss_mb']:.0f} MB**, load {r['load_before']} -> {r['load_after']}",
                   "- files: " + ", ".join(f"{k} {v:.1f} MB" for k, v in r["files"].items()), ""]
+    if "check" in facts:
+        c = facts["check"]
+        lines += ["## Physical checks on that record", "",
+                  f"- {c['frames']} frames, 3D grid (z, y, x) {tuple(c['grid_zyx'])}, slice (y, x) "
+                  f"{tuple(c['slice_grid_yx'])}; v_max {c['v_max']:.2f} U",
+                  f"- max |velocity| in solids: {c['max_abs_velocity_in_solids']:.3g}",
+                  "- volume flux through the (y, z) cross-sections off the building faces: "
+                  f"time-averaged range {c['flux_time_avg_range_off_faces']:.2%} of the mean, "
+                  f"instantaneous max deviation {c['flux_instantaneous_max_dev']:.2%}",
+                  f"- behind building 1 at {tuple(c['probe'])}: std of v "
+                  f"{c['probe_v_std']:.3f} U, mean u {c['probe_u_mean']:.3f} U",
+                  f"- spanwise velocity: rms {c['w_rms']:.3f} U, max |w| {c['w_abs_max']:.2f} U, "
+                  f"rms on the centre plane z = 0 {c['w_rms_centre_plane']:.2g} U "
+                  "(0 while the wake keeps the set-up's mirror symmetry); std of w at the probe "
+                  f"{c['probe_w_std']:.3f} U",
+                  f"- the slice file equals the volume's z = 0 plane at the common nodes: "
+                  f"{c['slice_equals_volume_plane']}", "",
+                  "![side and top views](lbm3d_urban_views.png)", ""]
     (RESULTS / "lbm3d.md").write_text("\n".join(lines) + "\n")
     (RESULTS / "lbm3d.json").write_text(json.dumps(facts, indent=2, default=str) + "\n")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--parts", nargs="+", default=["speed", "record"],
-                    choices=["speed", "record"])
+    ap.add_argument("--parts", nargs="+", default=["speed", "record", "check"],
+                    choices=["speed", "record", "check"])
     ap.add_argument("--steps", type=int, default=20, help="steps per timed round (speed)")
     ap.add_argument("--rounds", type=int, default=3, help="timed rounds, median (speed)")
     ap.add_argument("--frames", type=int, default=10, help="frames of the record part")
@@ -184,6 +280,8 @@ def main() -> None:
         facts["speed"] = bench_speed(args.steps, args.rounds)
     if "record" in args.parts:
         facts["record"] = bench_record(args.frames, args.spinup)
+    if "check" in args.parts:
+        facts["check"] = check_record(Path(facts["record"]["out"]))
     write_markdown(facts)
     print(f"wrote {RESULTS / 'lbm3d.md'}")
 
