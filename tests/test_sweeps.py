@@ -583,7 +583,9 @@ def test_the_example_specs_are_valid(flow):
         (a, m) for a in ("ppo-lstm", "ppo") for m in (False, True)}
     tuned = expand_trials(load_spec(root / "paper_task_tuned.yaml"), ["builtin"])
     assert len(tuned) == 15
-    for t in ablation + tuned:
+    authors = expand_trials(load_spec(root / "paper_task_authors.yaml"), ["builtin"])
+    assert len(authors) == 9 and all(t.run_spec["preset"] == "authors" for t in authors)
+    for t in ablation + tuned + authors:
         assert t.run_spec["env"]["preset"] == "paper"
     from uavflow.sweeps.tune import corners, load_tune_spec
 

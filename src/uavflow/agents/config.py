@@ -18,7 +18,7 @@ from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-PresetName = Literal["paper", "default"]
+PresetName = Literal["paper", "default", "authors"]
 
 
 class _Frozen(BaseModel):
@@ -31,6 +31,8 @@ class _PPOBase(_Frozen):
     minibatch_size: int = Field(10240, ge=1, description="env steps per minibatch (constant)")
     epochs: int = Field(4, ge=1)
     lr: float = Field(1e-4, gt=0)
+    lr_value: float | None = Field(None, gt=0, description="learning rate of the value head "
+                                   "(None: lr); the shared trunk learns at lr")
     anneal_lr: bool = False
     gamma: float = Field(0.99, gt=0, le=1)
     gae_lambda: float = Field(0.95, ge=0, le=1)
@@ -39,6 +41,9 @@ class _PPOBase(_Frozen):
     entropy_coef: float = Field(0.0, ge=0, description="c_e (the paper's loss has none)")
     max_grad_norm: float | None = Field(0.5, gt=0, description="unstated in the paper")
     normalize_advantages: bool = True
+    complete_episodes: bool = Field(False, description="each sub-env flies exactly one episode "
+                                    "per update, the steps after its end are left out (batches "
+                                    "of complete episodes when rollout_steps >= max_steps)")
     reward_scale: float = Field(1.0, gt=0, description="rewards are multiplied by this")
     obs_norm: bool = Field(True, description="running mean/std normalisation of observations")
     hidden: tuple[int, int] = (64, 32)
@@ -162,12 +167,46 @@ DEFAULT_DIFFERENCES: dict[str, dict[str, tuple[Any, str]]] = {
 }
 
 
+# The `authors` preset: the optimisation of the authors' code, point by point, as a review of
+# it against `paper` found (issue 13). Every difference from `paper`, with where it comes from.
+AUTHORS_DIFFERENCES: dict[str, dict[str, tuple[Any, str]]] = {
+    "ppo-lstm": {
+        "epochs": (120, "4 epochs x 30 SGD steps, each over the batch's 2 minibatches: 240 "
+                   "gradient steps per batch (`paper`: 4 epochs, 8 steps)"),
+        "lr_value": (1e-3, "critic 1e-3 beside actor 1e-4 (paper: 'for both PPO and TD3')"),
+        "entropy_coef": (0.01, "the authors' entropy coefficient (`paper`: 0, the loss as "
+                         "the paper writes it)"),
+        "max_grad_norm": (1.0, "the authors' gradient-norm clip (`paper`: 0.5, unstated)"),
+        "normalize_advantages": (False, "the authors' code does not normalise advantages"),
+        "complete_episodes": (True, "256 complete episodes per batch, not 256 slots of 80 "
+                              "steps with partial episodes bootstrapped"),
+    },
+    "td3": {},  # the paper's TD3 table is the authors' schedule: `paper` as it stands
+}
+AUTHORS_DIFFERENCES["ppo"] = AUTHORS_DIFFERENCES["ppo-lstm"]
+#: What still differs from the authors' optimisation, and why.
+AUTHORS_REMAINING = {
+    "SGD order": "ours reshuffles the batch into 2 minibatches 120 times; the authors run 30 "
+                 "SGD steps over the same 2 minibatches in each of 4 epochs. Same count and "
+                 "size of gradient steps; a different sampling order",
+    "shared trunk": "one network for actor and critic (as `paper`): the value head learns at "
+                    "1e-3, the trunk it shares with the policy at the actor's 1e-4",
+    "episode steps": "a sub-env whose episode ended early keeps flying (the vector env steps "
+                     "all sub-envs) but those steps are left out of the loss; env steps count "
+                     "all 256 x 80 slot-steps per iteration, so 3000 iterations = 61.4M",
+    "not compared": "observation normalisation, initialisation and Adam's epsilon are ours "
+                    "(`paper`); the review did not compare them with the authors' code",
+}
+
+
 def _preset_values(algo: str, name: PresetName) -> dict[str, Any]:
     if name == "paper":
         return {}
     if name == "default":
         return {k: v for k, (v, _why) in DEFAULT_DIFFERENCES[algo].items()}
-    raise ValueError(f"unknown preset {name!r} (paper, default)")
+    if name == "authors":
+        return {k: v for k, (v, _why) in AUTHORS_DIFFERENCES[algo].items()}
+    raise ValueError(f"unknown preset {name!r} (paper, default, authors)")
 
 
 def agent_preset(algo: str, name: PresetName) -> PPOLSTMConfig | PPOConfig | TD3Config:

@@ -83,7 +83,14 @@ class PPOAgent(Agent):
             torch.manual_seed(seed)
             self.net = self._make_net()
         self._params = list(self.net.parameters())  # (walking the modules per step costs)
-        self.optimizer = torch.optim.Adam(self._params, lr=config.lr, eps=1e-5, fused=True)
+        groups: list[dict[str, Any]] = [{"params": self._params, "lr": config.lr}]
+        if config.lr_value is not None:  # the value head apart, at its own rate
+            value = {id(p) for p in self.net.heads.value.parameters()}
+            groups = [{"params": [p for p in self._params if id(p) not in value],
+                       "lr": config.lr},
+                      {"params": [p for p in self._params if id(p) in value],
+                       "lr": config.lr_value}]
+        self.optimizer = torch.optim.Adam(groups, eps=1e-5, fused=True)
 
     # -- the parts ppo_lstm overrides ------------------------------------------------------
     def _make_net(self) -> nn.Module:
@@ -145,6 +152,9 @@ class PPOAgent(Agent):
         adv, ret = compute_gae(reward_buf.astype(np.float64), value_buf.astype(np.float64),
                                last_value.numpy().astype(np.float64), term_buf, trunc_buf,
                                valid_buf, cfg.gamma, cfg.gae_lambda)
+        if cfg.complete_episodes:  # each sub-env's first episode only
+            ended = (term_buf | trunc_buf) & valid_buf
+            valid_buf = valid_buf & (np.cumsum(ended, axis=0) - ended == 0)
         return {"obs": obs_buf, "action": act_buf, "logp": logp_buf, "value": value_buf,
                 "adv": adv.astype(np.float32), "ret": ret.astype(np.float32),
                 "valid": valid_buf, "start": start_buf}
@@ -202,8 +212,9 @@ class PPOAgent(Agent):
         cfg = self.config
         if cfg.anneal_lr and self.total_steps:
             frac = max(0.0, 1.0 - self.env_steps / self.total_steps)
-            for group in self.optimizer.param_groups:
-                group["lr"] = cfg.lr * frac
+            for group, base in zip(self.optimizer.param_groups,
+                                   (cfg.lr, cfg.lr_value or cfg.lr), strict=False):
+                group["lr"] = base * frac
         data = self._collect()
         losses = self._update(self._to_batch(data))
         self.env_steps += cfg.steps_per_update

@@ -21,12 +21,12 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 from uavflow import __version__
-from uavflow.agents.config import CONFIG_CLASSES, AgentConfig, _preset_values
+from uavflow.agents.config import CONFIG_CLASSES, AgentConfig, PresetName, _preset_values
 from uavflow.envs.config import EnvConfig
 from uavflow.envs.zermelo import ZermeloConfig
 from uavflow.errors import ConfigError
@@ -90,6 +90,12 @@ class RunConfig(_Frozen):
             if not isinstance(getattr(self, name), want):
                 raise ValueError(f"{name} must be a {want.__name__} for env_kind "
                                  f"{self.env_kind!r}")
+        agent, limit = self.agent, getattr(self.env, "max_steps", None)
+        if getattr(agent, "complete_episodes", False) and limit is not None and (
+                agent.rollout_steps < limit):
+            raise ValueError(f"agent.complete_episodes needs agent.rollout_steps >= "
+                             f"env.max_steps ({agent.rollout_steps} < {limit}): an episode "
+                             f"must fit in one rollout to be complete")
         return self
 
 
@@ -177,8 +183,9 @@ def resolve(
     if algo not in CONFIG_CLASSES:
         raise ConfigError(f"unknown algo {algo!r}; choose one of {', '.join(CONFIG_CLASSES)}")
     preset = spec.get("preset", "default")
-    if preset not in ("paper", "default"):
-        raise ConfigError(f"unknown agent preset {preset!r}; choose paper or default")
+    if preset not in get_args(PresetName):
+        raise ConfigError(f"unknown agent preset {preset!r}; choose one of "
+                          f"{', '.join(get_args(PresetName))}")
     agent_spec = spec.get("agent") or {}
     if not isinstance(agent_spec, dict):
         raise ConfigError("invalid config at agent: must be an object")
