@@ -5,7 +5,8 @@
 The flow is ``--flow PATH`` (a 3D record, e.g. from ``uavflow flow generate urban3d``) or a
 synthetic record of the generator's default output size (8 nodes per h on x [-2, 4],
 y [0, 3], z [-2, 2]: 49 x 25 x 33 nodes, 300 frames, 146 MB of float32 (u, v, w)). Random
-actions, NEXT_STEP autoresets included, ``default`` preset (ground rays, motion sensors).
+actions, NEXT_STEP autoresets included, ``default`` preset (ground rays, motion sensors;
+one row with the ``body`` preset).
 The 2D env at N = 4096 on its paper-size synthetic record runs in the same rounds, for
 scale. Each figure is the median over ``--rounds`` interleaved rounds (the box is shared).
 Writes ``benchmarks/results/env3d.md``.
@@ -85,6 +86,8 @@ def main() -> None:
     for n in (64, 1024, 4096):
         runs[f"UrbanFlow3DVectorEnv, N = {n}"] = _vector_run(
             UrbanFlow3DVectorEnv(n, flow), n, max(args.env_steps // n, 20))
+    runs["UrbanFlow3DVectorEnv, N = 4096, `body` preset"] = _vector_run(
+        UrbanFlow3DVectorEnv(4096, flow, "body"), 4096, max(args.env_steps // 4096, 20))
     runs["UrbanFlow3DEnv (the class), Python loop"] = _single_run(UrbanFlow3DEnv(flow),
                                                                   args.single_steps)
     flow2d = paper_geometry_flow("waves", frames=300, spacing=0.025)
@@ -102,7 +105,7 @@ def main() -> None:
         "Written by `benchmarks/bench_env3d.py` (command: `OMP_NUM_THREADS=1 "
         "NUMBA_NUM_THREADS=1 .venv/bin/python benchmarks/bench_env3d.py`).",
         "",
-        f"- flow: {name}, `default` preset (16 + 7 observations, 12 rays)",
+        f"- flow: {name}, `default` preset unless named (16 + 7 observations, 12 rays)",
         f"- machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
         f"(shared with other jobs: median of {args.rounds} interleaved rounds), one thread",
         f"- date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}",

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import RegularGridInterpolator
 
-from uavflow.envs import TERMS
+from uavflow.envs import TERMS, EnvConfig3D
 from uavflow.envs import kernel3d as K3
 from uavflow.envs.dynamics3d import advance3d, flow_arrays3d, sample_many3d
 from uavflow.envs.sensors3d import N_RAYS3D, range_finders3d, ray_table
@@ -67,10 +67,10 @@ def test_periodic_span_wraps_the_z_axis():
     np.testing.assert_allclose(a, b, atol=1e-12)
 
 
-def _advance(s0, a, wd, ay, dt, substeps, flow, cap=1e9, vcap=1e9, t=0.1):
+def _advance(s0, a, wd, ay, dt, substeps, flow, cap=1e9, vcap=1e9, t=0.1, kappa=0.0):
     uvw, grid = flow_arrays3d(flow, "clamp")
-    return np.array(advance3d(tuple(float(v) for v in s0), a, wd, ay, t, dt, substeps, cap,
-                              vcap, uvw, grid))
+    return np.array(advance3d(tuple(float(v) for v in s0), a, wd, ay, kappa, t, dt, substeps,
+                              cap, vcap, uvw, grid))
 
 
 def test_rk4_is_fourth_order_on_a_smooth_flow_and_exact_for_thrust():
@@ -243,15 +243,13 @@ def test_reward_terms_match_their_3d_definitions():
     assert obs[2] == pytest.approx(math.atan2(ey, math.hypot(ex, ez)), abs=1e-6)
 
 
-@pytest.mark.parametrize("preset", ["paper", "default"])
+@pytest.mark.parametrize("preset", ["paper", "default", "body"])
 def test_batched_matches_single_envs_bit_for_bit(preset):
     n, steps, seed = 24, 300, 7
     # A near, wide target so that random flights succeed now and then.
     cfg = {"target_radius": 0.4, "max_steps": 40,
            "target_volume": {"x": (-1.6, -0.8), "y": (0.3, 1.0), "z": (-0.6, 0.6)}}
-    venv = UrbanFlow3DVectorEnv(n, SLOW, {**cfg} if preset == "paper" else
-                                {**cfg, "sensors": {"ground": True, "motion": True},
-                                 "reward": {"best_direction": 0.1}})
+    venv = UrbanFlow3DVectorEnv(n, SLOW, EnvConfig3D.preset(preset, **cfg))
     singles = [UrbanFlow3DEnv(SLOW, venv.config) for _ in range(n)]
     obs, vinfo = venv.reset(seed=seed)
     for i, env in enumerate(singles):
@@ -334,3 +332,46 @@ def test_observations_stay_in_the_space():
         obs, *_ = venv.step(rng.uniform(-1, 1, (64, 3)).astype(np.float32)
                             * venv.single_action_space.high)
         assert all(space.contains(o) for o in obs)
+
+
+def test_body_model_matches_the_quadratic_drag_closed_form():
+    # Still air, thrust T/m = a along x from rest: v = V_t tanh(t / tau), V_t = sqrt(a/kappa),
+    # tau = 1/sqrt(a kappa), x = ln cosh(t / tau) / kappa.
+    still = _record(lambda X, Y, Z, T: (0 * X, 0 * X, 0 * X))
+    a, kappa, T = 2.0, 0.4, 1.5
+    s = _advance((0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), a, 0.0, 0.0, T, 256, still,
+                 kappa=kappa)
+    vt, tau = math.sqrt(a / kappa), 1.0 / math.sqrt(a * kappa)
+    assert s[4] == pytest.approx(vt * math.tanh(T / tau), abs=1e-10)
+    assert s[0] == pytest.approx(math.log(math.cosh(T / tau)) / kappa, abs=1e-10)
+    # Order 4 holds for the body model too (a smooth, nonlinear right-hand side).
+    rot = _record(lambda X, Y, Z, T: (-0.8 * Z * (1 + 0.3 * T), 0.2 * (Y - 2) * (1 + 0.3 * T),
+                                      0.8 * X * (1 + 0.3 * T)))
+    s0 = (1.0, 2.0, 0.5, 0.3, 0.2, 0.1, -0.1, 0.4)
+    ref = _advance(s0, 1.2, 0.5, -0.4, 1.0, 2048, rot, kappa=kappa)
+    errs = [np.abs(_advance(s0, 1.2, 0.5, -0.4, 1.0, n, rot, kappa=kappa) - ref).max()
+            for n in (2, 4, 8, 16)]
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all((orders > 3.6) & (orders < 4.4)), (errs, orders)
+
+
+def test_body_reaches_its_terminal_velocity_in_a_uniform_crossflow():
+    # Full thrust across a uniform wind u0: the air-relative velocity tends to V_t along the
+    # heading, so the ground velocity to (u0, 0, V_t). Along the thrust the error decays at
+    # 2 kappa V_t, across it at kappa V_t = 3.5: after 40 steps of 0.1 by exp(-14).
+    flow = paper_geometry_flow3d("uniform", u0=1.0, buildings=False, frames=2)
+    body = {"frontal_area": 0.5}  # kappa = 4
+    env = UrbanFlow3DEnv(flow, EnvConfig3D.preset("body", dt=0.1, max_steps=40, body=body))
+    kappa = env.config.body.kappa
+    assert kappa == pytest.approx(4.0)
+    env.reset(seed=0, options={"start": (-1.8, 1.5, -1.8), "target": (3.9, 2.9, 1.9),
+                               "heading": math.pi / 2})
+    infos = _episode(env, (3.0, 0.0, 0.0))
+    assert infos[-1][2]["outcome"] == "timeout"
+    fs = env.core.fs[0]
+    vt = math.sqrt(3.0 / kappa)
+    np.testing.assert_allclose([fs[K3.F_VX], fs[K3.F_VY], fs[K3.F_VZ]], [1.0, 0.0, vt],
+                               atol=5e-6)
+    obs = env.core.obs[0]  # motion sensors: airspeed (forward, lateral, up), then ground
+    np.testing.assert_allclose(obs[16:22], [vt, 0.0, 0.0, vt, -1.0, 0.0], atol=5e-6)
+    assert infos[-1][2]["reward_terms"]["energy"] == pytest.approx(-0.2 * vt, rel=1e-5)

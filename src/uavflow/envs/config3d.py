@@ -8,7 +8,8 @@ y vertical (ground at y = ymin), z spanwise. Two presets, named as in 2D:
 - ``paper``: the 2D ``paper`` constants (reward weights, bounds, target radius, speed cap
   1.4 v_ref) in 3D; the rays do not see the ground (hitting it is a crash);
 - ``default``: ``paper`` plus the 2D default's changes (rays see the ground, motion sensors,
-  best-direction weight 0.1; see :data:`uavflow.envs.config.DEFAULT_CHANGES`).
+  best-direction weight 0.1; see :data:`uavflow.envs.config.DEFAULT_CHANGES`);
+- ``body``: ``default`` with the body model (:class:`BodyConfig`) instead of the mass point.
 
 Build one with ``EnvConfig3D.preset("default", max_steps=120)`` or
 ``EnvConfig3D.load(dict)``; unknown keys are errors.
@@ -23,6 +24,9 @@ from pydantic import Field, ValidationError, model_validator
 
 from uavflow.envs.config import PRESETS, RewardConfig, _merge, _Model
 from uavflow.errors import ConfigError
+
+#: The 2D presets and ``body``: ``default`` with the body model (:class:`BodyConfig`).
+PRESETS3D = (*PRESETS, "body")
 
 
 class Volume(_Model):
@@ -52,6 +56,28 @@ class SensorConfig3D(_Model):
     motion: bool = False
 
 
+class BodyConfig(_Model):
+    """A rigid body instead of the kinematic mass point (:mod:`uavflow.envs.dynamics3d`):
+    thrust per unit mass from the actions, drag ``-1/2 rho C_d A |v - u_f| (v - u_f)``.
+
+    Defaults: a 1.5 kg quadcopter (C_d A = 0.05 m^2) in air (1.2 kg/m^3) among buildings
+    h = 20 m tall; the env reads only ``kappa = rho C_d A h / (2 m)`` = 0.4 (per h). With
+    U_inf = 5 m/s, the thrust bound 3 U_inf^2/h is 3.75 m/s^2 and the terminal airspeed at
+    full thrust ``sqrt(3 / kappa)`` = 2.7 U_inf (14 m/s)."""
+
+    mass: float = Field(1.5, gt=0.0)  # kg
+    drag_coefficient: float = Field(1.0, gt=0.0)  # C_d
+    frontal_area: float = Field(0.05, gt=0.0)  # A, m^2
+    air_density: float = Field(1.2, gt=0.0)  # rho, kg/m^3
+    length_scale: float = Field(20.0, gt=0.0)  # h, m
+
+    @property
+    def kappa(self) -> float:
+        """Drag per unit mass and per unit airspeed squared, in units of 1/h."""
+        return (self.air_density * self.drag_coefficient * self.frontal_area
+                * self.length_scale / (2.0 * self.mass))
+
+
 class EnvConfig3D(_Model):
     """Everything the 3D urban navigation environment needs besides the 3D flow record."""
 
@@ -77,6 +103,9 @@ class EnvConfig3D(_Model):
     time_mode: Literal["clamp", "wrap"] | None = None  # as EnvConfig.time_mode
     sensors: SensorConfig3D = SensorConfig3D()
     reward: RewardConfig = RewardConfig()
+    #: None: the kinematic mass point (airspeed capped); a BodyConfig: the body model
+    #: (no caps, the drag bounds the speed).
+    body: BodyConfig | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> EnvConfig3D:
@@ -92,9 +121,12 @@ class EnvConfig3D(_Model):
     @classmethod
     def preset(cls, name: str = "default", **overrides: Any) -> EnvConfig3D:
         """A preset with (nested) overrides, as :meth:`EnvConfig.preset`."""
-        if name not in PRESETS:
-            raise ConfigError(f"unknown env preset {name!r}; choose one of {PRESETS}")
+        if name not in PRESETS3D:
+            raise ConfigError(f"unknown env preset {name!r}; choose one of {PRESETS3D}")
         base: dict[str, Any] = {}
+        if name == "body":
+            base = {"sensors": {"ground": True, "motion": True},
+                    "reward": {"best_direction": 0.1}, "body": {}}
         if name == "default":
             base = {"sensors": {"ground": True, "motion": True},
                     "reward": {"best_direction": 0.1}}

@@ -75,7 +75,7 @@ class EnvCore3D:
             cfg.speed_cap_factor * self.flow_speed)
         self.vertical_speed_cap = (cfg.vertical_speed_cap if cfg.vertical_speed_cap is not None
                                    else cfg.vertical_speed_cap_factor * self.flow_speed)
-        if not (self.speed_cap > 0 and self.vertical_speed_cap > 0):
+        if cfg.body is None and not (self.speed_cap > 0 and self.vertical_speed_cap > 0):
             raise ConfigError("the flow is still (v_ref = 0), so set the env's speed_cap and "
                               "vertical_speed_cap")
         periodic_time = bool(int(f.attrs.get("periodic_time", 0)))
@@ -98,6 +98,9 @@ class EnvCore3D:
         p[[K3.P_H0, K3.P_H1, K3.P_V0, K3.P_F0, K3.P_F1]] = (*cfg.heading_range,
                                                             cfg.initial_speed, f0, f1)
         p[K3.P_MOTION] = float(cfg.sensors.motion)
+        if cfg.body is not None:
+            p[K3.P_KAPPA] = cfg.body.kappa
+            p[[K3.P_CAP, K3.P_VCAP]] = np.inf
         self.params = p
         self.rparams = reward_params(cfg.reward)
         self.table = ray_table(cfg.sensors.incline)
@@ -116,6 +119,8 @@ class EnvCore3D:
         if cfg.sensors.motion:
             air = max(self.speed_cap, cfg.initial_speed) * 1.01
             vert = self.vertical_speed_cap * 1.01
+            if cfg.body is not None:  # no caps: the airspeed depends on the flow too
+                air = vert = big
             omega = cfg.angular_accel_max * cfg.max_steps * self.dt * 1.01
             m = np.array([air, air, vert, big, big, big, omega], np.float32)
             low, high = np.concatenate([low, -m]), np.concatenate([high, m])

@@ -16,6 +16,17 @@ sampler's edge, periodic and time-mode rules: :func:`uavflow.envs.dynamics._axis
 each RK4 step the horizontal airspeed ``|(vx, vz)|`` is capped by the 2D
 :func:`~uavflow.envs.dynamics.cap_speed` and the vertical one ``|vy|`` is clipped at its own
 cap. Everything is ``@njit`` on scalars so the fused kernel can inline it.
+
+The body model (``kappa > 0``, config ``body``): ``v`` is the ground velocity of a body of
+mass m, drag coefficient C_d and frontal area A, pushed by the thrust per unit mass
+``(a cos psi, a_y, a sin psi)`` and dragged by the air-relative velocity:
+
+    d(x, y, z)/dt = v,
+    dv/dt = (a cos psi, a_y, a sin psi) - kappa |v - v_flow| (v - v_flow),
+
+``kappa = rho C_d A h / (2 m)`` (the drag ``F = -1/2 rho C_d A |v - u_f| (v - u_f)`` per unit
+mass, in units of h); ``a_y`` is the thrust beyond the weight (hover compensated). The
+terminal air-relative speed under a constant thrust ``T/m`` is ``sqrt(T / (m kappa))``.
 """
 
 from __future__ import annotations
@@ -111,11 +122,16 @@ State3D = tuple[float, float, float, float, float, float, float, float]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _rhs(s: State3D, a: float, wd: float, ay: float, t: float, uvw: np.ndarray,
+def _rhs(s: State3D, a: float, wd: float, ay: float, kappa: float, t: float, uvw: np.ndarray,
          grid: np.ndarray) -> State3D:
     u, v, w = flow_velocity3d(uvw, grid, s[0], s[1], s[2], t)
-    return (s[4] + u, s[5] + v, s[6] + w, s[7], a * math.cos(s[3]), ay, a * math.sin(s[3]),
-            wd)
+    ax, az = a * math.cos(s[3]), a * math.sin(s[3])
+    if kappa == 0.0:
+        return s[4] + u, s[5] + v, s[6] + w, s[7], ax, ay, az, wd
+    # Body model: v is the ground velocity, dragged by the air-relative velocity.
+    rx, ry, rz = s[4] - u, s[5] - v, s[6] - w
+    k = kappa * math.sqrt(rx * rx + ry * ry + rz * rz)
+    return s[4], s[5], s[6], s[7], ax - k * rx, ay - k * ry, az - k * rz, wd
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -125,15 +141,16 @@ def _axpy(s: State3D, h: float, k: State3D) -> State3D:
 
 
 @njit(cache=True, error_model="numpy")
-def rk4_step3d(s: State3D, a: float, wd: float, ay: float, t: float, h: float,
+def rk4_step3d(s: State3D, a: float, wd: float, ay: float, kappa: float, t: float, h: float,
                uvw: np.ndarray, grid: np.ndarray) -> State3D:
     """One classical RK4 step of length ``h`` from time ``t`` of the state
-    ``(x, y, z, psi, vx, vy, vz, omega)`` (controls held constant)."""
-    k1 = _rhs(s, a, wd, ay, t, uvw, grid)
+    ``(x, y, z, psi, vx, vy, vz, omega)`` (controls held constant; ``kappa`` > 0: the body
+    model)."""
+    k1 = _rhs(s, a, wd, ay, kappa, t, uvw, grid)
     hh = 0.5 * h
-    k2 = _rhs(_axpy(s, hh, k1), a, wd, ay, t + hh, uvw, grid)
-    k3 = _rhs(_axpy(s, hh, k2), a, wd, ay, t + hh, uvw, grid)
-    k4 = _rhs(_axpy(s, h, k3), a, wd, ay, t + h, uvw, grid)
+    k2 = _rhs(_axpy(s, hh, k1), a, wd, ay, kappa, t + hh, uvw, grid)
+    k3 = _rhs(_axpy(s, hh, k2), a, wd, ay, kappa, t + hh, uvw, grid)
+    k4 = _rhs(_axpy(s, h, k3), a, wd, ay, kappa, t + h, uvw, grid)
     g = h / 6.0
     return (s[0] + g * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
             s[1] + g * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
@@ -146,13 +163,15 @@ def rk4_step3d(s: State3D, a: float, wd: float, ay: float, t: float, h: float,
 
 
 @njit(cache=True, error_model="numpy")
-def advance3d(s: State3D, a: float, wd: float, ay: float, t: float, dt: float, substeps: int,
-              cap: float, vcap: float, uvw: np.ndarray, grid: np.ndarray) -> State3D:
+def advance3d(s: State3D, a: float, wd: float, ay: float, kappa: float, t: float, dt: float,
+              substeps: int, cap: float, vcap: float, uvw: np.ndarray, grid: np.ndarray
+              ) -> State3D:
     """One agent step: ``substeps`` RK4 steps of ``dt / substeps``; after each the
-    horizontal airspeed is capped at ``cap`` and the vertical one at ``vcap``."""
+    horizontal speed is capped at ``cap`` and the vertical one at ``vcap`` (inf for the
+    body model, whose drag bounds its speed)."""
     h = dt / substeps
     for n in range(substeps):
-        s = rk4_step3d(s, a, wd, ay, t + n * h, h, uvw, grid)
+        s = rk4_step3d(s, a, wd, ay, kappa, t + n * h, h, uvw, grid)
         vx, vz = cap_speed(s[4], s[6], cap)
         vy = min(max(s[5], -vcap), vcap)
         s = (s[0], s[1], s[2], s[3], vx, vy, vz, s[7])

@@ -18,7 +18,8 @@ Reward, the 2D terms generalised:
   commanded linear acceleration: ``c / (1 + |a| + |a_y| + |omega_dot|)
   - c_a (|a| + |a_y|) - c_w |omega_dot|``;
 - ``step``; ``energy`` ``-kappa |v_prop|`` with the 3D airspeed (``"authors"``:
-  ``|v - v_flow|``); ``terminal`` as in 2D (a ground hit is a crash).
+  ``|v - v_flow|``; with the body model, whose state velocity is the ground velocity,
+  always ``|v - v_flow|``); ``terminal`` as in 2D (a ground hit is a crash).
 """
 
 from __future__ import annotations
@@ -68,8 +69,9 @@ F_SIZE = 16
 # Environment parameter vector.
 (P_DT, P_SUB, P_MAX_STEPS, P_AMAX, P_WMAX, P_AYMAX, P_CAP, P_VCAP, P_RADIUS, P_RANGE, P_GROUND,
  P_XMIN, P_XMAX, P_YMIN, P_YMAX, P_ZMIN, P_ZMAX, P_SX0, P_SX1, P_SY0, P_SY1, P_SZ0, P_SZ1,
- P_TX0, P_TX1, P_TY0, P_TY1, P_TZ0, P_TZ1, P_H0, P_H1, P_V0, P_F0, P_F1, P_MOTION) = range(35)
-P_SIZE = 35
+ P_TX0, P_TX1, P_TY0, P_TY1, P_TZ0, P_TZ1, P_H0, P_H1, P_V0, P_F0, P_F1, P_MOTION,
+ P_KAPPA) = range(36)
+P_SIZE = 36
 N_DRAWS = 8  # start x, y, z, target x, y, z, heading, start frame
 N_BASE_OBS = 4 + N_RAYS3D  # heading, azimuth, elevation, distance, rays
 N_MOTION_OBS = 7  # airspeed (3), ground velocity (3), yaw rate
@@ -114,6 +116,8 @@ def _observe(fs: np.ndarray, i: int, p: np.ndarray, fu: float, fv: float, fw: fl
         c, s = math.cos(psi), math.sin(psi)
         vx, vy, vz = fs[i, F_VX], fs[i, F_VY], fs[i, F_VZ]
         gx, gy, gz = vx + fu, vy + fv, vz + fw
+        if p[P_KAPPA] != 0.0:  # the body model's state velocity is the ground velocity
+            gx, gy, gz, vx, vy, vz = vx, vy, vz, vx - fu, vy - fv, vz - fw
         obs[i, N_BASE_OBS] = vx * c + vz * s
         obs[i, N_BASE_OBS + 1] = vz * c - vx * s
         obs[i, N_BASE_OBS + 2] = vy
@@ -228,11 +232,12 @@ def _finish(i: int, s: tuple[float, ...], t: float, a_lin: float, wd: float, fs:
     d = _norm3(fs[i, F_TX] - x, fs[i, F_TY] - y, fs[i, F_TZ] - z)
     fs[i, F_D] = d
     fu, fv, fw = 0.0, 0.0, 0.0
-    if p[P_MOTION] != 0.0 or rp[R_ENERGY_AUTHORS] != 0.0:
+    body = p[P_KAPPA] != 0.0
+    if p[P_MOTION] != 0.0 or rp[R_ENERGY_AUTHORS] != 0.0 or body:
         fu, fv, fw = flow_velocity3d(uvw, grid, x, y, z, t)
     _observe(fs, i, p, fu, fv, fw, boxes, table, rays, obs)
 
-    if rp[R_ENERGY_AUTHORS] != 0.0:
+    if rp[R_ENERGY_AUTHORS] != 0.0 or body:  # the body's airspeed is |v - v_flow|
         v_prop = _norm3(s[4] - fu, s[5] - fv, s[6] - fw)
     else:
         v_prop = _norm3(s[4], s[5], s[6])
@@ -301,6 +306,6 @@ def step_envs3d(actions: np.ndarray, fs: np.ndarray, ist: np.ndarray, seeds: np.
         ay = min(max(actions[i, 2], -aymax), aymax)
         st = (fs[i, F_X], fs[i, F_Y], fs[i, F_Z], fs[i, F_PSI], fs[i, F_VX], fs[i, F_VY],
               fs[i, F_VZ], fs[i, F_OM])
-        s = advance3d(st, a, wd, ay, fs[i, F_T], dt, sub, cap, vcap, uvw, grid)
+        s = advance3d(st, a, wd, ay, p[P_KAPPA], fs[i, F_T], dt, sub, cap, vcap, uvw, grid)
         _finish(i, s, fs[i, F_T] + dt, abs(a) + abs(ay), wd, fs, ist, p, rp, uvw, grid, boxes,
                 table, rays, obs, rew, terminated, truncated, ended, terms)

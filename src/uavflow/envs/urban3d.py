@@ -43,6 +43,13 @@ class UrbanFlow3DEnv(UrbanFlowEnv):
     ``|vy|`` at ``vertical_speed_cap_factor * flow_speed`` (0.7 v_ref), v_ref the record's
     robust top speed (``FlowField3D.v_ref``). The flow never appears in the observation.
 
+    The ``body`` preset (config ``body``, :class:`~uavflow.envs.config3d.BodyConfig`)
+    replaces the mass point by a body of mass m, drag coefficient C_d and frontal area A:
+    ``v`` is then the ground velocity, ``dx/dt = v``, and ``dv/dt = (a cos psi, a_y,
+    a sin psi) - kappa |v - v_flow| (v - v_flow)``, ``kappa = rho C_d A h / (2 m)`` (the
+    actions are thrust per unit mass; ``a_y`` beyond the weight); no speed caps, the drag
+    bounds the speed (terminal airspeed ``sqrt(T / (m kappa))``).
+
     ## Action Space
 
     ``Box([-3, -pi/4, -3], [3, pi/4, 3], (3,), float32)``:
@@ -127,7 +134,7 @@ class UrbanFlow3DEnv(UrbanFlowEnv):
     - ``flow``: path of a 3D flow file (the contract's volume extension) or a
       :class:`~uavflow.flow.dataset.FlowField3D` (required: there is no built-in 3D record).
     - ``config``: an :class:`~uavflow.envs.config3d.EnvConfig3D`, a dict of it, or a
-      preset name (``"paper"``, ``"default"``; None = ``"default"``).
+      preset name (``"paper"``, ``"default"``, ``"body"``; None = ``"default"``).
 
     ## Rendering
 
