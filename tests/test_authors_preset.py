@@ -95,3 +95,17 @@ def test_an_authors_update_runs_and_is_deterministic():
     assert ma == mb
     for pa, pb in zip(a.net.parameters(), b.net.parameters(), strict=True):
         assert torch.equal(pa, pb)
+
+
+def test_target_kl_stops_the_epochs_early():
+    cfg = agent_preset("ppo", "default").model_copy(
+        update={"num_envs": 8, "rollout_steps": 40, "minibatch_size": 80, "epochs": 6})
+    free = make_agent(cfg, ReachEnv(8), seed=1).train_iteration()
+    assert "epochs" not in free
+    tight = make_agent(cfg.model_copy(update={"target_kl": 1e-12}), ReachEnv(8),
+                       seed=1).train_iteration()
+    loose = make_agent(cfg.model_copy(update={"target_kl": 1e3}), ReachEnv(8),
+                       seed=1).train_iteration()
+    assert tight["epochs"] == 1.0 and loose["epochs"] == 6.0
+    # A bound never reached changes nothing but the extra column.
+    assert {k: v for k, v in loose.items() if k != "epochs"} == free

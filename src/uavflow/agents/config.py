@@ -41,6 +41,8 @@ class _PPOBase(_Frozen):
     entropy_coef: float = Field(0.0, ge=0, description="c_e (the paper's loss has none)")
     max_grad_norm: float | None = Field(0.5, gt=0, description="unstated in the paper")
     normalize_advantages: bool = True
+    target_kl: float | None = Field(None, gt=0, description="stop the update's epochs once an "
+                                    "epoch's mean approximate KL exceeds this (None: all)")
     complete_episodes: bool = Field(False, description="each sub-env flies exactly one episode "
                                     "per update, the steps after its end are left out (batches "
                                     "of complete episodes when rollout_steps >= max_steps)")

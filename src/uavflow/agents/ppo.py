@@ -172,8 +172,10 @@ class PPOAgent(Agent):
         units, per_mb = self._minibatches()
         sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0,
                 "clip_frac": 0.0, "std": 0.0}
-        count = 0
+        count, epochs = 0, 0
         for _epoch in range(cfg.epochs):
+            epochs += 1
+            kl_before, count_before = sums["approx_kl"], count
             perm = torch.randperm(units, generator=self.gen)
             for lo in range(0, units, per_mb):
                 mean, std, value, idx = self._evaluate_minibatch(batch, perm[lo:lo + per_mb])
@@ -206,7 +208,13 @@ class PPOAgent(Agent):
                     sums["clip_frac"] += float((clipped * mask).sum() / denom)
                     sums["std"] += float((std.mean(-1) * mask).sum() / denom)
                 count += 1
-        return {k: v / count for k, v in sums.items()}
+            epoch_kl = (sums["approx_kl"] - kl_before) / (count - count_before)
+            if cfg.target_kl is not None and epoch_kl > cfg.target_kl:
+                break  # the policy moved far enough from the one that collected the batch
+        out = {k: v / count for k, v in sums.items()}
+        if cfg.target_kl is not None:
+            out["epochs"] = float(epochs)
+        return out
 
     def train_iteration(self) -> dict[str, float]:
         cfg = self.config
