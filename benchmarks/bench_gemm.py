@@ -89,6 +89,53 @@ def gemm_bound(config: TD3Config, obs_dim: int, act_dim: int, rounds: int = 50,
             "gflops": fl / t / 1e9, "bound_steps_per_s": 1.0 / (t * config.updates_per_step)}
 
 
+def flat_vs_foreach(config: TD3Config, obs_dim: int, act_dim: int, rounds: int = 50,
+                    reps: int = 20) -> dict[str, float]:
+    """Microseconds per critic Adam step and per target update (actor + critics): one fused op
+    on a flat buffer (what the agent does) vs. the same ops over per-layer tensors
+    (``torch._fused_adam_`` / ``torch._foreach_lerp_`` on lists) vs. ``torch.optim.Adam``
+    (fused) on per-layer parameters (before issue 14). Interleaved, median of ``rounds``."""
+    from uavflow.agents.td3 import layer_shapes
+
+    hidden = list(config.hidden)
+    critic = [s for s in layer_shapes([obs_dim + act_dim, *hidden, 1], 1) for _ in range(2)]
+    actor = layer_shapes([obs_dim, *hidden, act_dim], 1)
+    per = [torch.randn(s) for s in critic]
+    flat = torch.cat([p.reshape(-1) for p in per])
+    state = [[torch.randn(p.shape) for p in per] for _ in range(3)]  # grad, exp_avg, exp_avg_sq
+    flat_state = [torch.cat([t.reshape(-1) for t in ts]) for ts in state]
+    steps, flat_step = [torch.zeros(()) for _ in per], [torch.zeros(())]
+    params = [torch.nn.Parameter(p.clone()) for p in per]
+    for p, g in zip(params, state[0], strict=True):
+        p.grad = g
+    opt = torch.optim.Adam(params, lr=config.lr_critic, fused=True)
+    kw = dict(lr=config.lr_critic, beta1=0.9, beta2=0.999, weight_decay=0.0, eps=1e-8,
+              amsgrad=False, maximize=False)
+    everything = per + [torch.randn(s) for s in actor]
+    targets = [t.clone() for t in everything]
+    flat_all, flat_target = torch.cat([t.reshape(-1) for t in everything]), torch.randn(
+        sum(t.numel() for t in everything))
+    cases = {
+        "adam: one fused op, flat": lambda: torch._fused_adam_(
+            [flat], [flat_state[0]], [flat_state[1]], [flat_state[2]], [], flat_step, **kw),
+        "adam: one fused op, per-layer lists": lambda: torch._fused_adam_(
+            per, *state, [], steps, **kw),
+        "adam: torch.optim.Adam(fused=True), per-layer": opt.step,
+        "target: lerp_, flat": lambda: flat_target.lerp_(flat_all, config.tau),
+        "target: _foreach_lerp_, per-layer": lambda: torch._foreach_lerp_(
+            targets, everything, config.tau),
+    }
+    times: dict[str, list[float]] = {k: [] for k in cases}
+    for _ in range(rounds):
+        for name, fn in cases.items():
+            fn()
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                fn()
+            times[name].append((time.perf_counter() - t0) / reps * 1e6)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="paper", choices=("paper", "default"))
@@ -100,6 +147,8 @@ def main() -> None:
     print(f"TD3 `{args.preset}`: {r['products_per_update']:.1f} GEMMs, "
           f"{r['mflop_per_update']:.0f} MFLOP per update in {r['seconds_per_update'] * 1e3:.2f} ms "
           f"({r['gflops']:.0f} GFLOP/s): at most {r['bound_steps_per_s']:.0f} env steps/s")
+    for name, us in flat_vs_foreach(TD3Config.preset(args.preset), args.obs_dim, 2).items():
+        print(f"{name}: {us:.1f} us")
 
 
 if __name__ == "__main__":
