@@ -107,3 +107,13 @@ def test_forbidden_distance_signs_and_coarsening():
     assert psi[j, i] == pytest.approx(1.0)  # 1 below the top of the domain
     c = coarsened(flow, 2)
     assert c.dx == pytest.approx(0.1) and c.u.shape == (1, c.y.size, c.x.size)
+
+
+def test_acceleration_limit_from_rest():
+    # Still air, speed <= min(V, a t): T = V / a + (D - V^2 / 2a) / V once the cap is reached.
+    flow = _still_air(0.05, [], (8.0, 5.0))
+    V, a, D = 1.0, 0.8, 5.0
+    T = reach_times(flow, np.array([[1.0, 2.5]]), np.array([[1.0 + D, 2.5]]), V, 12.0,
+                    accel=a)[0]
+    exact = V / a + (D - V * V / (2 * a)) / V
+    assert abs(T - exact) / exact < 0.01, (T, exact)

@@ -2,8 +2,10 @@
 
 For an evaluation's episodes (fixed by its flow record, env config, seed and sub-envs):
 
-- ``t_lower``: the level-set arrival time (:mod:`uavflow.reference.level_set`) at the env's
-  speed cap, from the episode's start snapshot, a bound without acceleration or turn limits;
+- ``t_lower``: the level-set arrival time (:mod:`uavflow.reference.level_set`) from the
+  episode's start snapshot of a vehicle whose own speed is bounded by the env's cap (plus
+  its within-step overshoot) and by what the acceleration limit allows from the initial
+  speed: a bound without turn-rate limits or the thrust's direction along the heading;
 - ``t_upper`` / ``steps_upper``: the fastest open-loop flight that the trajectory optimiser
   (:mod:`uavflow.reference.trajopt`) found from the ``straight`` and ``planner`` baselines'
   own flights of the same episodes, replayed successfully through the real env (inf / 0
@@ -58,12 +60,19 @@ def episode_key(flow_sha256: str, config: EnvConfig, ep: Episodes, solver: dict[
 
 def lower_bounds(flow: FlowField, config: EnvConfig, ep: Episodes, *, stride: int = 2,
                  threads: int | None = None) -> np.ndarray:
-    """The level-set arrival time of each episode (inf beyond the horizon)."""
+    """The level-set arrival time of each episode (inf beyond the horizon).
+
+    The env caps the speed at the end of each RK4 step, so within a step of length h it may
+    exceed the cap by up to ``accel_max * h``; and from the start its own speed is at most
+    ``initial_speed + accel_max t``. The front flies the least of the two bounds."""
     core = EnvCore(1, flow, config)
     horizon = config.max_steps * core.dt
-    return reach_times(flow, ep.start, ep.target, core.speed_cap, horizon * (1 + LOWER_MARGIN),
-                       t0=core.times[ep.frame], radius=config.target_radius,
-                       time_mode=core.time_mode, stride=stride, threads=threads)
+    h = core.dt / config.substeps
+    return reach_times(flow, ep.start, ep.target, core.speed_cap + config.accel_max * h,
+                       horizon * (1 + LOWER_MARGIN), t0=core.times[ep.frame],
+                       radius=config.target_radius, time_mode=core.time_mode, stride=stride,
+                       accel=config.accel_max, initial_speed=config.initial_speed,
+                       threads=threads)
 
 
 def classify(t_lower: np.ndarray, t_upper: np.ndarray, horizon: float) -> np.ndarray:

@@ -199,18 +199,39 @@ def _target_min(phi: np.ndarray, gx: np.ndarray, px: np.ndarray, py: np.ndarray)
     return m
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _speed_at(t: float, speed: float, v0: float, accel: float) -> float:
+    """The front's speed t after the start: the cap, or less while accelerating from v0."""
+    if accel <= 0.0:
+        return speed
+    return min(speed, v0 + accel * t)
+
+
+@njit(cache=True, error_model="numpy")
+def _time_to_radius(r: float, speed: float, v0: float, accel: float) -> float:
+    """When the distance flown at :func:`_speed_at` reaches r."""
+    if accel <= 0.0 or v0 >= speed:
+        return r / speed
+    tc = (speed - v0) / accel
+    rc = v0 * tc + 0.5 * accel * tc * tc
+    if r <= rc:
+        return (-v0 + math.sqrt(v0 * v0 + 2.0 * accel * r)) / accel
+    return tc + (r - rc) / speed
+
+
 @njit(cache=True, error_model="numpy")
 def _solve_one(sx: float, sy: float, t0: float, px: np.ndarray, py: np.ndarray,
                speed: float, t_max: float, dt: float, U: np.ndarray, V: np.ndarray,
                tg: np.ndarray, gx: np.ndarray, psi: np.ndarray, reinit_every: int,
-               reinit_iterations: int, r0_cells: float, arrival: np.ndarray) -> float:
+               reinit_iterations: int, r0_cells: float, v0: float, accel: float,
+               arrival: np.ndarray) -> float:
     """First arrival time (from t0) of the front from (sx, sy) at the target points, or
     inf when it does not arrive by t_max. Fills ``arrival`` with each node's arrival time
     (inf where the front never came)."""
     ny, nx = psi.shape
     x0, y0, dx, dy = gx[0], gx[1], gx[2], gx[3]
     r0 = r0_cells * max(dx, dy)
-    tau = r0 / speed
+    tau = _time_to_radius(r0, speed, v0, accel)
     k0, k1, ft = _time_axis(t0, tg)
     # The flow at the start carries the initial disc (nearest node: O(dx) shift of an
     # O(dx) time, so O(dx^2)).
@@ -236,12 +257,12 @@ def _solve_one(sx: float, sy: float, t0: float, px: np.ndarray, py: np.ndarray,
     while t < t_max:
         h = min(dt, t_max - t)
         a0, a1, fa = _time_axis(t0 + t, tg)
-        _rate(phi, U, V, a0, a1, fa, speed, dx, dy, k1r)
+        _rate(phi, U, V, a0, a1, fa, _speed_at(t, speed, v0, accel), dx, dy, k1r)
         for j in range(ny):
             for i in range(nx):
                 p1[j, i] = phi[j, i] + h * k1r[j, i]
         b0, b1, fb = _time_axis(t0 + t + h, tg)
-        _rate(p1, U, V, b0, b1, fb, speed, dx, dy, k1r)
+        _rate(p1, U, V, b0, b1, fb, _speed_at(t + h, speed, v0, accel), dx, dy, k1r)
         for j in range(ny):
             for i in range(nx):
                 new = max(0.5 * (phi[j, i] + p1[j, i] + h * k1r[j, i]), -psi[j, i])
@@ -263,16 +284,16 @@ def _solve_one(sx: float, sy: float, t0: float, px: np.ndarray, py: np.ndarray,
 def _solve_many(starts: np.ndarray, t0s: np.ndarray, px: np.ndarray, py: np.ndarray,
                 speed: float, t_max: float, dt: float, U: np.ndarray, V: np.ndarray,
                 tg: np.ndarray, gx: np.ndarray, psi: np.ndarray, reinit_every: int,
-                reinit_iterations: int, r0_cells: float, keep: bool, arrival: np.ndarray
-                ) -> np.ndarray:
+                reinit_iterations: int, r0_cells: float, v0: float, accel: float, keep: bool,
+                arrival: np.ndarray) -> np.ndarray:
     n = starts.shape[0]
     out = np.empty(n)
     ny, nx = psi.shape
     for e in prange(n):
         field = np.empty((ny, nx))
         out[e] = _solve_one(starts[e, 0], starts[e, 1], t0s[e], px[e], py[e], speed, t_max,
-                            dt, U, V, tg, gx, psi, reinit_every, reinit_iterations, r0_cells,
-                            field)
+                            dt, U, V, tg, gx, psi, reinit_every, reinit_iterations, r0_cells, v0,
+                            accel, field)
         if keep:
             arrival[e] = field
     return out
@@ -293,13 +314,17 @@ def reach_times(flow: FlowField, starts: np.ndarray, targets: np.ndarray, speed:
                 t_max: float, *, t0: np.ndarray | float = 0.0, radius: float = 0.0,
                 time_mode: str = "clamp", cfl: float = 0.5, reinit_every: int = 4,
                 reinit_iterations: int = 2, r0_cells: float = 3.0, stride: int = 1,
+                accel: float | None = None, initial_speed: float = 0.0,
                 threads: int | None = None,
                 return_fields: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Minimum arrival times (from each ``t0``) at the target discs of ``radius`` for a
     vehicle of speed at most ``speed`` relative to the flow, or inf where the front does not
     arrive within ``t_max``. ``starts``, ``targets``: (P, 2); ``t0``: flow time of each start.
 
-    ``stride`` > 1 solves on every stride-th node of the record's grid (faster, coarser).
+    With ``accel`` the vehicle's own speed is also bounded by ``initial_speed + accel t``
+    (it starts at ``initial_speed`` and accelerates at most at ``accel``): a tighter bound
+    for a vehicle that starts slow. ``stride`` > 1 solves on every stride-th node of the
+    record's grid (faster, coarser).
     With ``return_fields`` also the (P, ny, nx) arrival-time fields on that grid (for
     figures: the time-optimal path descends this field backward from the target)."""
     A = np.ascontiguousarray(np.atleast_2d(np.asarray(starts, np.float64)))
@@ -338,6 +363,7 @@ def reach_times(flow: FlowField, starts: np.ndarray, targets: np.ndarray, speed:
         out = _solve_many(A, t0s, np.ascontiguousarray(px), np.ascontiguousarray(py),
                           float(speed), float(t_max), float(dt), U, V, tg, gx, psi,
                           int(reinit_every), int(reinit_iterations), float(r0_cells),
+                          float(initial_speed), -1.0 if accel is None else float(accel),
                           return_fields, fields)
     finally:
         numba.set_num_threads(prev)
