@@ -585,7 +585,9 @@ def test_the_example_specs_are_valid(flow):
     assert len(tuned) == 15
     authors = expand_trials(load_spec(root / "paper_task_authors.yaml"), ["builtin"])
     assert len(authors) == 9 and all(t.run_spec["preset"] == "authors" for t in authors)
-    for t in ablation + tuned + authors:
+    decline = expand_trials(load_spec(root / "lstm_decline.yaml"), ["builtin"])
+    assert len(decline) == 12 and {t.algo for t in decline} == {"ppo-lstm"}
+    for t in ablation + tuned + authors + decline:
         assert t.run_spec["env"]["preset"] == "paper"
     from uavflow.sweeps.tune import corners, load_tune_spec
 
