@@ -323,8 +323,9 @@ def test_registration_spaces_and_errors():
         UrbanFlow3DEnv(FLOW, render_mode="rgb_array").render()
 
 
-def test_observations_stay_in_the_space():
-    venv = UrbanFlow3DVectorEnv(64, FLOW, "default")
+@pytest.mark.parametrize("preset", ["paper", "default", "body"])
+def test_observations_stay_in_the_space(preset):
+    venv = UrbanFlow3DVectorEnv(64, FLOW, preset)
     obs, _ = venv.reset(seed=1)
     space = venv.single_observation_space
     rng = np.random.default_rng(2)
