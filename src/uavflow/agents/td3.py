@@ -218,11 +218,11 @@ class TD3Agent(Agent):
         episodes = self.collector.pop_episodes()
         self.window.extend(episodes)
 
-        def mean(values: list[torch.Tensor]) -> float:
-            return torch.stack(values).double().mean().item() if values else 0.0
-
-        losses = {"critic_loss": mean(critic_losses) / cfg.batch_size, "q_mean": mean(q_means),
-                  "actor_loss": mean(actor_losses), "updates": float(self.updates)}
+        zero = torch.zeros((), dtype=torch.float64)
+        critic, q, actor = torch.stack([torch.stack(v).double().mean() if v else zero for v in (
+            critic_losses, q_means, actor_losses)]).tolist()  # the iteration's one read
+        losses = {"critic_loss": critic / cfg.batch_size, "q_mean": q, "actor_loss": actor,
+                  "updates": float(self.updates)}
         return {"iteration": self.iteration, "env_steps": self.env_steps,
                 **summarize(episodes, self.names), **self.window.stats(), **losses}
 
