@@ -13,7 +13,7 @@ grid:
 overrides:
   env.preset: paper
 flows: [builtin]
-steps: 10000000
+steps: 5000000
 training:
   eval_every: 5
   eval_episodes: 100
