@@ -1,6 +1,7 @@
 # The memory ablation of issue 13 (benchmarks/results/paper_claim_plan.md, experiment C):
 # observations (the paper's 12 vs the paper's + motion sensors) x (PPO vs PPO+LSTM), our
-# tuned (`default`) agents, 5 seeds each, equal budgets, on the `paper` env preset.
+# tuned (`default`) agents, 5 seeds each, equal budgets (5M env steps each: 20 trials that
+# finish in one session on 2 cores), on the `paper` env preset.
 #   uavflow sweep run examples/sweeps/memory_ablation.yaml
 #   uavflow sweep report memory_ablation
 # Decision rule (fixed before the runs): Welch 95 % interval of the mean per-seed test SR
