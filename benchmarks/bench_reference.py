@@ -21,7 +21,15 @@ from uavflow.envs.config import EnvConfig
 from uavflow.envs.core import EnvCore
 from uavflow.evaluate import evaluate_baseline
 from uavflow.flow.dataset import open_flow
-from uavflow.reference.episodes import CLASSES, baseline_guesses, classify, lower_bounds
+from uavflow.reference.episodes import (
+    CLASSES,
+    assemble,
+    baseline_guesses,
+    cache_path,
+    compare,
+    lower_bounds,
+    store,
+)
 from uavflow.reference.trajopt import Episodes, upper_bounds
 
 
@@ -32,6 +40,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--iterations", type=int, default=100)
     ap.add_argument("--stride", type=int, default=2)
+    ap.add_argument("--run", type=Path, action="append", default=[],
+                    help="Also compare this run's selected checkpoint on the same episodes.")
     ap.add_argument("--out", type=Path)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
@@ -51,7 +61,11 @@ def main() -> None:
     t0 = time.perf_counter()
     up = upper_bounds(flow, cfg, ep, guesses, iterations=a.iterations)
     t_opt = time.perf_counter() - t0
-    cls = classify(t_lower, up["t_upper"], horizon)
+    ref = assemble(t_lower, up, horizon)
+    cls = ref["class"]
+    path = cache_path(base.meta["flow"]["sha256"], cfg, ep, a.stride, a.iterations)
+    if path is not None:  # what `uavflow eval --policy optimal` and compare() then read
+        store(path, ref)
 
     n = a.episodes
     fin = np.isfinite(up["t_upper"])
@@ -80,6 +94,18 @@ def main() -> None:
         f"baselines' own SR on these episodes: straight "
         f"{np.mean(base.table['outcome'] == 'success'):.3f}",
     ]
+    for run in a.run:
+        from uavflow.evaluate import evaluate_run
+
+        res = evaluate_run(run, "selected", base.meta["flow"]["path"], a.episodes, a.seed)
+        assert np.array_equal(Episodes.from_table(res.table).start, ep.start)
+        c = compare(ref, res.table)
+        won = np.mean(res.table["outcome"] == "success")
+        r = c["t_rl_over_t_upper"]
+        lines += ["", f"run `{run.name}` (selected): SR {won:.3f}; classes with its successes "
+                  f"as proof {c['classes']}; failures by class {c['failures_by_class']}; "
+                  f"T_RL / T_upper (steps) on {r['n']} successes with a T_upper: mean "
+                  f"{r['mean']:.3f}, median {r['median']:.3f}"]
     text = "\n".join(lines) + "\n"
     print(text)
     if a.out:

@@ -101,31 +101,48 @@ def reference(flow: FlowField, config: EnvConfig, seed: int, episodes: int, num_
               cache: Path | None | bool = True, stride: int = 2, iterations: int = 100,
               threads: int | None = None) -> dict[str, np.ndarray]:
     """Both bounds and the class of each episode (see the module doc), cached."""
-    solver = {"stride": stride, "iterations": iterations, "guesses": list(GUESSES),
-              "version": 1}
-    path = None
-    if cache and flow_sha256:
-        if cache is True:
-            from uavflow.flow.builtin import cache_dir
-
-            cache = cache_dir() / "reference"
-        path = Path(cache) / f"{episode_key(flow_sha256, config, ep, solver)}.npz"
-        if path.is_file():
-            with np.load(path) as d:
-                return {k: d[k] for k in d.files}
+    path = cache_path(flow_sha256, config, ep, stride, iterations, cache)
+    if path is not None and path.is_file():
+        with np.load(path) as d:
+            return {k: d[k] for k in d.files}
     core = EnvCore(1, flow, config)
     horizon = config.max_steps * core.dt
     t_lower = lower_bounds(flow, config, ep, stride=stride, threads=threads)
     guesses = baseline_guesses(flow, config, seed, episodes, num_envs, ep)
     up = upper_bounds(flow, config, ep, guesses, iterations=iterations)
-    out = {"t_lower": t_lower, "t_upper": up["t_upper"], "steps_upper": up["steps_upper"],
-           "class": classify(t_lower, up["t_upper"], horizon).astype("U10"),
-           "controls": up["controls"].astype(np.float32), "guess": up["guess"]}
+    out = assemble(t_lower, up, horizon)
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_path(path, suffix=".npz") as tmp:
-            np.savez_compressed(tmp, **out)
+        store(path, out)
     return out
+
+
+def cache_path(flow_sha256: str | None, config: EnvConfig, ep: Episodes, stride: int,
+               iterations: int, cache: Path | None | bool = True) -> Path | None:
+    """Where the reference of these episodes is cached (None: not cached)."""
+    if not cache or not flow_sha256:
+        return None
+    if cache is True:
+        from uavflow.flow.builtin import cache_dir
+
+        cache = cache_dir() / "reference"
+    solver = {"stride": stride, "iterations": iterations, "guesses": list(GUESSES),
+              "version": 2}
+    return Path(cache) / f"{episode_key(flow_sha256, config, ep, solver)}.npz"
+
+
+def store(path: Path, ref: dict[str, np.ndarray]) -> None:
+    """Write a reference to its cache file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, suffix=".npz") as tmp:
+        np.savez_compressed(tmp, **ref)
+
+
+def assemble(t_lower: np.ndarray, up: dict[str, np.ndarray], horizon: float
+             ) -> dict[str, np.ndarray]:
+    """A reference from the two bounds (what is cached)."""
+    return {"t_lower": t_lower, "t_upper": up["t_upper"], "steps_upper": up["steps_upper"],
+            "class": classify(t_lower, up["t_upper"], horizon).astype("U10"),
+            "controls": up["controls"].astype(np.float32), "guess": up["guess"]}
 
 
 def compare(ref: dict[str, np.ndarray], table: dict[str, np.ndarray]) -> dict[str, Any]:
