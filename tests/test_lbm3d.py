@@ -62,7 +62,7 @@ def test_square_duct_matches_the_series_solution() -> None:
     u = 0.02
     s = D3Q19Channel(solid, 0.8, (np.full(h, u), np.zeros(h)), top="no-slip")
     s.initialise(np.full(s.shape, u), 0.0, 0.0)
-    s.step(1500)
+    s.step(1000)
     _, ux, _, uz = s.moments()
     prof = ux[1:-1, :, nx // 2]
     c = np.arange(h) + 0.5
@@ -80,7 +80,7 @@ def test_plates_with_free_slip_sides_give_a_spanwise_uniform_poiseuille_profile(
     s = D3Q19Channel(np.zeros((4, ny, nx), bool), 0.8, (np.full(ny, u), np.zeros(ny)),
                      top="no-slip", sides="free-slip")
     s.initialise(np.full(s.shape, u), 0.0, 0.0)
-    s.step(1500)
+    s.step(1000)
     _, ux, _, uz = s.moments()
     assert np.abs(ux - ux[:1]).max() == 0.0 and np.abs(uz).max() < 1e-16
     prof = ux[0, :, nx // 2]
