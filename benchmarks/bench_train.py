@@ -53,12 +53,12 @@ def agents_at(rev: str):
     return importlib.import_module(name)
 
 
-def make_ours(algo: str, preset: str, flow, env_config, agents=None):
+def make_ours(algo: str, preset: str, flow, env_config, agents=None, **update):
     """One of our agents, warmed up; ``agents``: the ``uavflow.agents`` module to take it from
-    (default: the current one; see :func:`agents_at`)."""
+    (default: the current one; see :func:`agents_at`); ``update``: config fields to change."""
     make, presets = (make_agent, agent_preset) if agents is None else (agents.make_agent,
                                                                        agents.agent_preset)
-    config = presets(algo, preset)
+    config = presets(algo, preset).model_copy(update=update)
     if algo == "td3":  # same per-step cost, shorter iterations so rounds stay short
         config = config.model_copy(update={"iteration_steps": 1000})
     agent = make(config, UrbanFlowVectorEnv(config.num_envs, flow, env_config), seed=0)
@@ -138,6 +138,11 @@ def main() -> None:
     old = agents_at(args.lstm_baseline)
     for preset in ("default", "paper"):
         agents[(today, preset, 1)] = (make_ours("ppo-lstm", preset, flow, env_config, old), 1)
+    # The authors' schedule (240 gradient steps per 20,480-step batch); today's code has no
+    # `authors` preset, so it runs its speed-relevant part: `paper` with 120 epochs.
+    agents[("ppo-lstm", "authors", 1)] = (make_ours("ppo-lstm", "authors", flow, env_config), 1)
+    agents[(today, "paper, epochs=120", 1)] = (
+        make_ours("ppo-lstm", "paper", flow, env_config, old, epochs=120), 1)
     today_td3 = f"today td3 ({args.lstm_baseline[:7]})"
     for preset in ("default", "paper"):  # TD3 beside its own GEMM bound (bench_gemm.py)
         agents[(today_td3, preset, 1)] = (make_ours("td3", preset, flow, env_config, old), 1)
@@ -177,10 +182,12 @@ def main() -> None:
     lines.append(f"PPO+LSTM / today's ({args.lstm_baseline[:7]}): "
                  f"{lstm / by[(today, 'default', 1)]:.2f}x (default preset), "
                  f"{lstm_p / by[(today, 'paper', 1)]:.2f}x (paper preset); target >= 3x")
-    lines.append(f"PPO+LSTM paper schedule (the `paper` preset; no `authors` preset yet): "
-                 f"{1e6 / lstm_p:.1f} s per 1M env steps, a 61M-step run "
-                 f"{61e6 / lstm_p / 3600:.2f} h (today's {1e6 / by[(today, 'paper', 1)]:.1f} s,"
-                 f" {61e6 / by[(today, 'paper', 1)] / 3600:.2f} h)")
+    auth, auth_today = by[("uavflow ppo-lstm", "authors", 1)], by[(today, "paper, epochs=120", 1)]
+    lines.append(f"PPO+LSTM, the authors' schedule (`authors` preset; today's: `paper` with 120 "
+                 f"epochs): {1e6 / auth:.0f} s per 1M env steps, a 61M-step run "
+                 f"{61e6 / auth / 3600:.2f} h (today's {1e6 / auth_today:.0f} s, "
+                 f"{61e6 / auth_today / 3600:.2f} h): {auth / auth_today:.2f}x; target >= 3x, "
+                 "<= 3 h")
     for preset, goal in (("paper", 330), ("default", 1200)):
         td3, bound = by[("uavflow td3", preset, 1)], by[("GEMM bound of td3", preset, 1)]
         lines.append(f"TD3 `{preset}` ({agent_preset('td3', preset).updates_per_step:g} "
