@@ -70,21 +70,25 @@ def make_ours(algo: str, preset: str, flow, env_config, agents=None, **update):
 
 def bench_ours(agents: dict, rounds: int) -> list[dict]:
     """Round-robin: each round trains one iteration of every agent, so load drifts on the
-    shared machine hit all agents alike; report the median steps/s over rounds."""
+    shared machine hit all agents alike; report the median steps/s over rounds, per wall
+    second and per CPU second of this process (less sensitive to other users' load)."""
     rates: dict = {key: [] for key in agents}
+    cpu: dict = {key: [] for key in agents}
     for _ in range(rounds):
         for key, (agent, threads) in agents.items():
             torch.set_num_threads(threads)
-            steps, t0 = agent.env_steps, time.perf_counter()
+            steps, t0, c0 = agent.env_steps, time.perf_counter(), time.process_time()
             agent.train_iteration()
             rates[key].append((agent.env_steps - steps) / (time.perf_counter() - t0))
+            cpu[key].append((agent.env_steps - steps) / (time.process_time() - c0))
     rows = []
     for (algo, preset, threads), r in rates.items():
         agent = agents[(algo, preset, threads)][0]
         name = algo if algo.startswith(("sb3", "today", "GEMM")) else f"uavflow {algo}"
         rows.append({"agent": name, "preset": preset, "threads": threads,
                      "envs": agent.env.num_envs, "steps_per_iteration": agent.steps_per_iteration,
-                     "steps_per_s": float(np.median(r)), "min": min(r), "max": max(r)})
+                     "steps_per_s": float(np.median(r)), "min": min(r), "max": max(r),
+                     "steps_per_cpu_s": float(np.median(cpu[(algo, preset, threads)]))})
     return rows
 
 
@@ -171,23 +175,28 @@ def main() -> None:
         "update) per agent; min/max show the noise of the shared 2-core machine.", "",
         "Command: `.venv/bin/python benchmarks/bench_train.py`", "",
         "| agent | preset | torch threads | envs | steps/iteration | steps/s (median) "
-        "| min | max |", "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| min | max | steps/CPU-s (median) |", "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(f"| {r['agent']} | {r['preset']} | {r['threads']} | {r['envs']} | "
                      f"{r['steps_per_iteration']:,} | {r['steps_per_s']:,.0f} | "
-                     f"{r['min']:,.0f} | {r['max']:,.0f} |")
+                     f"{r['min']:,.0f} | {r['max']:,.0f} | {r['steps_per_cpu_s']:,.0f} |")
     lines += ["", f"PPO+LSTM / PPO: {lstm / ppo:.2f} (default presets), {lstm_p / ppo_p:.2f} "
               "(paper presets); target >= 0.5"]
-    lines.append(f"PPO+LSTM / today's ({args.lstm_baseline[:7]}): "
-                 f"{lstm / by[(today, 'default', 1)]:.2f}x (default preset), "
-                 f"{lstm_p / by[(today, 'paper', 1)]:.2f}x (paper preset); target >= 3x")
-    auth, auth_today = by[("uavflow ppo-lstm", "authors", 1)], by[(today, "paper, epochs=120", 1)]
-    lines.append(f"PPO+LSTM, the authors' schedule (`authors` preset; today's: `paper` with 120 "
-                 f"epochs): {1e6 / auth:.0f} s per 1M env steps, a 61M-step run "
-                 f"{61e6 / auth / 3600:.2f} h (today's {1e6 / auth_today:.0f} s, "
-                 f"{61e6 / auth_today / 3600:.2f} h): {auth / auth_today:.2f}x; target >= 3x, "
-                 "<= 3 h")
+    cpu = {(r["agent"], r["preset"], r["threads"]): r["steps_per_cpu_s"] for r in rows}
+    pairs = (("default", "default"), ("paper", "paper"), ("authors", "paper, epochs=120"))
+    for label, d in (("wall", by), ("CPU", cpu)):
+        r = [d[("uavflow ppo-lstm", ours, 1)] / d[(today, theirs, 1)] for ours, theirs in pairs]
+        lines.append(f"PPO+LSTM / today's ({args.lstm_baseline[:7]}), {label} time: {r[0]:.2f}x "
+                     f"(default preset), {r[1]:.2f}x (paper preset), {r[2]:.2f}x (the authors' "
+                     "schedule); target >= 3x")
+    for label, d in (("wall", by), ("CPU", cpu)):
+        auth, auth_today = (d[("uavflow ppo-lstm", "authors", 1)],
+                            d[(today, "paper, epochs=120", 1)])
+        lines.append(f"PPO+LSTM, the authors' schedule (`authors` preset; today's: `paper` with "
+                     f"120 epochs), {label} time: {1e6 / auth:.0f} s per 1M env steps, a 61M-step "
+                     f"run {61e6 / auth / 3600:.2f} h (today's {1e6 / auth_today:.0f} s, "
+                     f"{61e6 / auth_today / 3600:.2f} h); target <= 3 h")
     for preset, goal in (("paper", 330), ("default", 1200)):
         td3, bound = by[("uavflow td3", preset, 1)], by[("GEMM bound of td3", preset, 1)]
         lines.append(f"TD3 `{preset}` ({agent_preset('td3', preset).updates_per_step:g} "
@@ -196,7 +205,10 @@ def main() -> None:
                      f"its GEMM bound ({bound:,.0f} steps/s, the same rounds)")
     if ("sb3-contrib RecurrentPPO", "default", 1) in by:
         ratio = lstm / by[("sb3-contrib RecurrentPPO", "default", 1)]
-        lines.append(f"PPO+LSTM / RecurrentPPO: {ratio:.1f}x (target >= 30x)")
+        ratio_cpu = (cpu[("uavflow ppo-lstm", "default", 1)]
+                     / cpu[("sb3-contrib RecurrentPPO", "default", 1)])
+        lines.append(f"PPO+LSTM / RecurrentPPO: {ratio:.1f}x wall time, {ratio_cpu:.1f}x CPU "
+                     "time (target >= 30x)")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     from uavflow.io import atomic_write_text
 
