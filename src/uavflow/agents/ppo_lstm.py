@@ -8,8 +8,10 @@ the heads read the 32 features beside the 16 LSTM outputs.
 Training uses fixed-length chunks of ``chunk_len`` steps cut from the (T, N) rollout, each with
 the LSTM state stored when it was collected; inside a chunk the state and the previous
 action/reward are zeroed where an episode starts (masks), and autoreset steps are masked out
-of the loss. Every minibatch holds the same number of chunks. The input projection of all
-steps is one matrix product; the recurrence runs in :mod:`uavflow.agents.lstm_kernel`.
+of the loss. Every minibatch holds the same number of chunks. The modules below hold the
+parameters (torch's names and layouts, so checkpoints load as before); the forward and
+backward passes of the whole network run fused in :mod:`uavflow.agents.lstm_kernel`, on
+feature-major copies of the rollout that :meth:`PPOLSTMAgent._to_batch` lays out once.
 """
 
 from __future__ import annotations
