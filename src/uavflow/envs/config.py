@@ -20,7 +20,7 @@ Unknown keys are errors (``extra="forbid"``).
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -48,6 +48,50 @@ DEFAULT_CHANGES = {
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class _EnvModel(_Model):
+    """What the 2D and the 3D env configs share: the episode checks and :meth:`load`
+    (subclasses declare the fields and :meth:`preset`)."""
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        if self.heading_range[0] > self.heading_range[1]:
+            raise ValueError(f"heading_range must be ordered, got {self.heading_range}")
+        if self.start_frames is not None and not 0 <= self.start_frames[0] < self.start_frames[1]:
+            raise ValueError(f"start_frames must satisfy 0 <= lo < hi, got {self.start_frames}")
+        if self.reward.free_distance > self.sensors.range:
+            raise ValueError(
+                f"reward.free_distance ({self.reward.free_distance}) cannot exceed the sensor "
+                f"range ({self.sensors.range}): the rays could never see that far"
+            )
+        return self
+
+    #: Preset name -> what it sets over the fields' defaults (each subclass its own).
+    presets: ClassVar[dict[str, dict[str, Any]]] = {}
+
+    @classmethod
+    def preset(cls, name: str = "default", **overrides: Any) -> Self:
+        """A preset with (nested) overrides, e.g. ``preset("paper", reward={"crash": -80})``."""
+        if name not in cls.presets:
+            raise ConfigError(f"unknown env preset {name!r}; choose one of {tuple(cls.presets)}")
+        return cls.load(_merge(cls.presets[name], overrides))
+
+    @classmethod
+    def load(cls, data: Self | dict[str, Any] | str | None) -> Self:
+        """A config from itself, a dict, a preset name, or None (the default preset)."""
+        if isinstance(data, cls):
+            return data
+        if data is None:
+            return cls.preset("default")
+        if isinstance(data, str):
+            return cls.preset(data)
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            where = ".".join(str(p) for p in first["loc"]) or "config"
+            raise ConfigError(f"invalid env config at {where}: {first['msg']}") from None
 
 
 class Area(_Model):
@@ -103,7 +147,7 @@ class SensorConfig(_Model):
     motion: bool = False
 
 
-class EnvConfig(_Model):
+class EnvConfig(_EnvModel):
     """Everything the urban navigation environment needs besides the flow record."""
 
     #: Agent step (time units h/U_inf); None = the flow's snapshot spacing.
@@ -137,46 +181,11 @@ class EnvConfig(_Model):
     sensors: SensorConfig = SensorConfig()
     reward: RewardConfig = RewardConfig()
 
-    @model_validator(mode="after")
-    def _consistent(self) -> EnvConfig:
-        if self.heading_range[0] > self.heading_range[1]:
-            raise ValueError(f"heading_range must be ordered, got {self.heading_range}")
-        if self.start_frames is not None and not 0 <= self.start_frames[0] < self.start_frames[1]:
-            raise ValueError(f"start_frames must satisfy 0 <= lo < hi, got {self.start_frames}")
-        if self.reward.free_distance > self.sensors.range:
-            raise ValueError(
-                f"reward.free_distance ({self.reward.free_distance}) cannot exceed the sensor "
-                f"range ({self.sensors.range}): the rays could never see that far"
-            )
-        return self
-
-    @classmethod
-    def preset(cls, name: str = "default", **overrides: Any) -> EnvConfig:
-        """A preset with (nested) overrides, e.g. ``preset("paper", reward={"crash": -80})``."""
-        if name not in PRESETS:
-            raise ConfigError(f"unknown env preset {name!r}; choose one of {PRESETS}")
-        base: dict[str, Any] = {}
-        if name == "default":
-            base = {"sensors": {"ground": True, "motion": True},
-                    "reward": {"best_direction": 0.1}}
-        merged = _merge(base, overrides)
-        return cls.load(merged)
-
-    @classmethod
-    def load(cls, data: EnvConfig | dict[str, Any] | str | None) -> EnvConfig:
-        """An EnvConfig from itself, a dict, a preset name, or None (the default preset)."""
-        if isinstance(data, EnvConfig):
-            return data
-        if data is None:
-            return cls.preset("default")
-        if isinstance(data, str):
-            return cls.preset(data)
-        try:
-            return cls.model_validate(data)
-        except ValidationError as exc:
-            first = exc.errors()[0]
-            where = ".".join(str(p) for p in first["loc"]) or "config"
-            raise ConfigError(f"invalid env config at {where}: {first['msg']}") from None
+    presets: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper": {},
+        "default": {"sensors": {"ground": True, "motion": True},
+                    "reward": {"best_direction": 0.1}},
+    }
 
 
 def resolve_time_mode(mode: str | None, periodic_time: bool) -> str:

@@ -18,12 +18,11 @@ Build one with ``EnvConfig3D.preset("default", max_steps=120)`` or
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, model_validator
 
-from uavflow.envs.config import PRESETS, RewardConfig, _merge, _Model
-from uavflow.errors import ConfigError
+from uavflow.envs.config import PRESETS, EnvConfig, RewardConfig, _EnvModel, _Model
 
 #: The 2D presets and ``body``: ``default`` with the body model (:class:`BodyConfig`).
 PRESETS3D = (*PRESETS, "body")
@@ -78,7 +77,7 @@ class BodyConfig(_Model):
                 * self.length_scale / (2.0 * self.mass))
 
 
-class EnvConfig3D(_Model):
+class EnvConfig3D(_EnvModel):
     """Everything the 3D urban navigation environment needs besides the 3D flow record."""
 
     dt: float | None = Field(None, gt=0.0)  # agent step; None = the record's frame spacing
@@ -107,43 +106,7 @@ class EnvConfig3D(_Model):
     #: (no caps, the drag bounds the speed).
     body: BodyConfig | None = None
 
-    @model_validator(mode="after")
-    def _consistent(self) -> EnvConfig3D:
-        if self.heading_range[0] > self.heading_range[1]:
-            raise ValueError(f"heading_range must be ordered, got {self.heading_range}")
-        if self.start_frames is not None and not 0 <= self.start_frames[0] < self.start_frames[1]:
-            raise ValueError(f"start_frames must satisfy 0 <= lo < hi, got {self.start_frames}")
-        if self.reward.free_distance > self.sensors.range:
-            raise ValueError(f"reward.free_distance ({self.reward.free_distance}) cannot exceed "
-                             f"the sensor range ({self.sensors.range})")
-        return self
-
-    @classmethod
-    def preset(cls, name: str = "default", **overrides: Any) -> EnvConfig3D:
-        """A preset with (nested) overrides, as :meth:`EnvConfig.preset`."""
-        if name not in PRESETS3D:
-            raise ConfigError(f"unknown env preset {name!r}; choose one of {PRESETS3D}")
-        base: dict[str, Any] = {}
-        if name == "body":
-            base = {"sensors": {"ground": True, "motion": True},
-                    "reward": {"best_direction": 0.1}, "body": {}}
-        if name == "default":
-            base = {"sensors": {"ground": True, "motion": True},
-                    "reward": {"best_direction": 0.1}}
-        return cls.load(_merge(base, overrides))
-
-    @classmethod
-    def load(cls, data: EnvConfig3D | dict[str, Any] | str | None) -> EnvConfig3D:
-        """An EnvConfig3D from itself, a dict, a preset name, or None (``default``)."""
-        if isinstance(data, EnvConfig3D):
-            return data
-        if data is None:
-            return cls.preset("default")
-        if isinstance(data, str):
-            return cls.preset(data)
-        try:
-            return cls.model_validate(data)
-        except ValidationError as exc:
-            first = exc.errors()[0]
-            where = ".".join(str(p) for p in first["loc"]) or "config"
-            raise ConfigError(f"invalid env config at {where}: {first['msg']}") from None
+    presets: ClassVar[dict[str, dict[str, Any]]] = {
+        **EnvConfig.presets,
+        "body": {**EnvConfig.presets["default"], "body": {}},
+    }

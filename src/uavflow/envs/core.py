@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -19,11 +20,12 @@ from gymnasium import spaces
 
 from uavflow.envs import kernel as K
 from uavflow.envs.config import Area, EnvConfig, resolve_time_mode
+from uavflow.envs.config3d import EnvConfig3D
 from uavflow.envs.dynamics import flow_arrays
 from uavflow.envs.reward import N_TERMS, TERMS, reward_params
 from uavflow.envs.sensors import N_RAYS
 from uavflow.errors import ConfigError, UavflowError
-from uavflow.flow.dataset import FlowField, open_flow
+from uavflow.flow.dataset import FlowField, FlowField3D, open_flow
 
 FlowLike = FlowField | str | os.PathLike[str] | None
 OVERRIDES = ("start", "target", "heading", "frame")
@@ -69,8 +71,130 @@ def start_frame_range(max_steps: int, dt: float, start_frames: tuple[int, int] |
     return f0, f1
 
 
-class EnvCore:
+class CoreBase(ABC):
+    """What the 2D and the 3D cores share: the state arrays, episode resets, the step's
+    action checks and the infos. A subclass sets the float-state columns below, packs its
+    parameters and calls its kernels in :meth:`_reset_kernel` and :meth:`_step_kernel`."""
+
+    n: int
+    dt: float
+    flow: FlowField | FlowField3D
+    config: EnvConfig | EnvConfig3D
+    times: np.ndarray
+    action_space: spaces.Box
+    observation_space: spaces.Box
+    #: Float-state columns: time, return (energy and path follow it), position, target.
+    col_t: int
+    col_ret: int
+    col_pos: list[int]
+    col_target: list[int]
+
+    def _resolve_scales(self, cfg: EnvConfig | EnvConfig3D, f: FlowField | FlowField3D) -> None:
+        """The agent step, the reference flow speed and the (horizontal) speed cap: the
+        config's, else the record's."""
+        self.dt = cfg.dt if cfg.dt is not None else f.dt
+        if not self.dt > 0:
+            raise ConfigError("the flow has a single frame, so set the env's dt explicitly")
+        self.flow_speed = cfg.flow_speed if cfg.flow_speed is not None else f.v_ref
+        self.speed_cap = cfg.speed_cap if cfg.speed_cap is not None else (
+            cfg.speed_cap_factor * self.flow_speed)
+
+    def _alloc_state(self, f_size: int, obs_size: int) -> None:
+        n = self.n
+        self.fs = np.zeros((n, f_size))
+        self.ist = np.zeros((n, K.I_SIZE), dtype=np.int64)
+        self.ist[:, K.I_DONE] = 1
+        self.seeds = np.zeros(n, dtype=np.uint64)
+        self.seeded = False
+        self.obs = np.zeros((n, obs_size), dtype=np.float32)
+        self.rew = np.zeros(n)
+        self.terminated = np.zeros(n, dtype=bool)
+        self.truncated = np.zeros(n, dtype=bool)
+        self.ended = np.zeros(n, dtype=bool)
+        self.reset_now = np.zeros(n, dtype=bool)
+        self.terms = np.zeros((n, N_TERMS))
+
+    @abstractmethod
+    def _reset_kernel(self, mask: np.ndarray, draw: bool) -> None:
+        """Start (``draw``) or restate the episodes where ``mask``."""
+
+    @abstractmethod
+    def _step_kernel(self, actions: np.ndarray) -> None:
+        """One kernel step of every env on the checked actions."""
+
+    @abstractmethod
+    def _override(self, idx: np.ndarray, overrides: Mapping[str, Any]) -> None:
+        """Apply the reset overrides to the envs ``idx``."""
+
+    # -- episodes ---------------------------------------------------------------
+    def reset(self, mask: np.ndarray, seeds: Sequence[int] | None,
+              overrides: Mapping[str, Any] | None = None) -> None:
+        """New episodes where ``mask``: with ``seeds`` (one per masked env) they restart
+        their streams at episode 0, else each moves on to its next episode; ``overrides``
+        (:data:`OVERRIDES`) then fix parts of them."""
+        idx = np.flatnonzero(mask)
+        unknown = set(overrides or {}) - set(OVERRIDES)
+        if unknown:
+            raise UavflowError(f"unknown reset option(s) {sorted(unknown)}; "
+                               f"known: {list(OVERRIDES)} (and reset_mask for the vector env)")
+        if seeds is not None:
+            self.seeds[idx] = [K.seed_to_u64(s) for s in seeds]
+            self.ist[idx, K.I_EPISODE] = 0
+        else:
+            self.ist[idx, K.I_EPISODE] += 1
+        self._reset_kernel(mask, True)
+        if overrides:
+            self._override(idx, overrides)
+            self._reset_kernel(mask, False)
+
+    def _override_frame(self, idx: np.ndarray, overrides: Mapping[str, Any]) -> None:
+        if "frame" in overrides:
+            fr = np.broadcast_to(np.asarray(overrides["frame"], np.int64), (idx.size,))
+            if np.any((fr < 0) | (fr >= self.flow.nt)):
+                raise UavflowError(f"frame must be in [0, {self.flow.nt})")
+            self.ist[idx, K.I_FRAME] = fr
+            self.fs[idx, self.col_t] = self.times[fr]
+
+    def step(self, actions: np.ndarray) -> None:
+        """One step of every env; ``actions`` (N, action dim), clipped by the kernel."""
+        a = np.asarray(actions, dtype=np.float64)
+        shape = (self.n, self.action_space.shape[0])
+        if a.shape != shape:
+            a = a.reshape(shape)
+        if not np.isfinite(a).all():
+            raise UavflowError("actions must be finite (got NaN or inf)")
+        self._step_kernel(a)
+
+    # -- facts for infos -----------------------------------------------------------
+    def episode_stats(self) -> dict[str, np.ndarray]:
+        """Per-env statistics of the current (or just ended) episode."""
+        return {
+            "outcome": self.ist[:, K.I_OUTCOME].astype(np.int8),
+            "episode_return": self.fs[:, self.col_ret].copy(),
+            "episode_length": self.ist[:, K.I_STEPS].copy(),
+            "energy": self.fs[:, self.col_ret + 1].copy(),
+            "path_length": self.fs[:, self.col_ret + 2].copy(),
+            "flight_time": self.ist[:, K.I_STEPS] * self.dt,
+        }
+
+    def start_facts(self) -> dict[str, np.ndarray]:
+        """How each env's current episode started (its draws)."""
+        return {
+            "episode_index": self.ist[:, K.I_EPISODE].copy(),
+            "start_frame": self.ist[:, K.I_FRAME].copy(),
+            "start": self.fs[:, self.col_pos].copy(),
+            "target": self.fs[:, self.col_target].copy(),
+        }
+
+    def reward_terms(self) -> dict[str, np.ndarray]:
+        return {name: self.terms[:, k].copy() for k, name in enumerate(TERMS)}
+
+
+class EnvCore(CoreBase):
     """N urban-navigation environments: packed parameters, state arrays, kernel calls."""
+
+    col_t, col_ret = K.F_T, K.F_RET
+    col_pos, col_target = [K.F_X, K.F_Y], [K.F_TX, K.F_TY]
 
     def __init__(self, num_envs: int, flow: FlowLike, config: EnvConfig | dict | str | None):
         if num_envs < 1:
@@ -89,12 +213,7 @@ class EnvCore:
                                   f"[{xmin:g}, {xmax:g}] x [{ymin:g}, {ymax:g}]")
             if _area_hits_shapes(area, self.rects, self.circles):
                 raise ConfigError(f"{name} {area.x} x {area.y} overlaps a building")
-        self.dt = cfg.dt if cfg.dt is not None else f.dt
-        if not self.dt > 0:
-            raise ConfigError("the flow has a single frame, so set the env's dt explicitly")
-        self.flow_speed = cfg.flow_speed if cfg.flow_speed is not None else f.v_ref
-        self.speed_cap = cfg.speed_cap if cfg.speed_cap is not None else (
-            cfg.speed_cap_factor * self.flow_speed)
+        self._resolve_scales(cfg, f)
         if not self.speed_cap > 0:
             raise ConfigError("the flow is still (v_ref = 0), so set the env's speed_cap")
         self.time_mode = resolve_time_mode(cfg.time_mode, f.periodic_time)
@@ -136,45 +255,15 @@ class EnvCore:
             low, high = np.concatenate([low, -m]), np.concatenate([high, m])
         self.observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
 
-        n = self.n
-        self.fs = np.zeros((n, K.F_SIZE))
-        self.ist = np.zeros((n, K.I_SIZE), dtype=np.int64)
-        self.ist[:, K.I_DONE] = 1
-        self.seeds = np.zeros(n, dtype=np.uint64)
-        self.seeded = False
-        self.obs = np.zeros((n, self.observation_space.shape[0]), dtype=np.float32)
-        self.rew = np.zeros(n)
-        self.terminated = np.zeros(n, dtype=bool)
-        self.truncated = np.zeros(n, dtype=bool)
-        self.ended = np.zeros(n, dtype=bool)
-        self.reset_now = np.zeros(n, dtype=bool)
-        self.terms = np.zeros((n, N_TERMS))
+        self._alloc_state(K.F_SIZE, self.observation_space.shape[0])
 
     def _start_frames(self, cfg: EnvConfig, f: FlowField) -> tuple[int, int]:
         return start_frame_range(cfg.max_steps, self.dt, cfg.start_frames, f.nt, f.dt,
                                  self.time_mode)
 
-    # -- episodes ---------------------------------------------------------------
-    def reset(self, mask: np.ndarray, seeds: Sequence[int] | None,
-              overrides: Mapping[str, Any] | None = None) -> None:
-        """New episodes where ``mask``: with ``seeds`` (one per masked env) they restart
-        their streams at episode 0, else each moves on to its next episode."""
-        idx = np.flatnonzero(mask)
-        unknown = set(overrides or {}) - set(OVERRIDES)
-        if unknown:
-            raise UavflowError(f"unknown reset option(s) {sorted(unknown)}; "
-                               f"known: {list(OVERRIDES)} (and reset_mask for the vector env)")
-        if seeds is not None:
-            self.seeds[idx] = [K.seed_to_u64(s) for s in seeds]
-            self.ist[idx, K.I_EPISODE] = 0
-        else:
-            self.ist[idx, K.I_EPISODE] += 1
-        K.reset_envs(mask, True, self.fs, self.ist, self.seeds, self.params, self.times,
+    def _reset_kernel(self, mask: np.ndarray, draw: bool) -> None:
+        K.reset_envs(mask, draw, self.fs, self.ist, self.seeds, self.params, self.times,
                      self.uv, self.grid, self.rects, self.circles, self.obs)
-        if overrides:
-            self._override(idx, overrides)
-            K.reset_envs(mask, False, self.fs, self.ist, self.seeds, self.params, self.times,
-                         self.uv, self.grid, self.rects, self.circles, self.obs)
 
     def _override(self, idx: np.ndarray, overrides: Mapping[str, Any]) -> None:
         m = idx.size
@@ -189,48 +278,14 @@ class EnvCore:
             v0 = self.config.initial_speed
             self.fs[idx, K.F_TH] = (th + np.pi) % (2 * np.pi) - np.pi
             self.fs[idx, K.F_VX], self.fs[idx, K.F_VY] = v0 * np.cos(th), v0 * np.sin(th)
-        if "frame" in overrides:
-            fr = np.broadcast_to(np.asarray(overrides["frame"], np.int64), (m,))
-            if np.any((fr < 0) | (fr >= self.flow.nt)):
-                raise UavflowError(f"frame must be in [0, {self.flow.nt})")
-            self.ist[idx, K.I_FRAME] = fr
-            self.fs[idx, K.F_T] = self.times[fr]
+        self._override_frame(idx, overrides)
         xmin, xmax, ymin, ymax = self.flow.bounds
         for col in ((K.F_X, K.F_Y), (K.F_TX, K.F_TY)):
             x, y = self.fs[idx, col[0]], self.fs[idx, col[1]]
             if np.any((x < xmin) | (x > xmax) | (y < ymin) | (y > ymax)):
                 raise UavflowError("start and target must lie inside the flow domain")
 
-    def step(self, actions: np.ndarray) -> None:
-        a = np.asarray(actions, dtype=np.float64)
-        if a.shape != (self.n, 2):
-            a = a.reshape(self.n, 2)
-        if not np.isfinite(a).all():
-            raise UavflowError("actions must be finite (got NaN or inf)")
+    def _step_kernel(self, a: np.ndarray) -> None:
         K.step_envs(a, self.fs, self.ist, self.seeds, self.params, self.rparams, self.times,
                     self.uv, self.grid, self.rects, self.circles, self.obs, self.rew,
                     self.terminated, self.truncated, self.ended, self.reset_now, self.terms)
-
-    # -- facts for infos -----------------------------------------------------------
-    def episode_stats(self) -> dict[str, np.ndarray]:
-        """Per-env statistics of the current (or just ended) episode."""
-        return {
-            "outcome": self.ist[:, K.I_OUTCOME].astype(np.int8),
-            "episode_return": self.fs[:, K.F_RET].copy(),
-            "episode_length": self.ist[:, K.I_STEPS].copy(),
-            "energy": self.fs[:, K.F_ENERGY].copy(),
-            "path_length": self.fs[:, K.F_PATH].copy(),
-            "flight_time": self.ist[:, K.I_STEPS] * self.dt,
-        }
-
-    def start_facts(self) -> dict[str, np.ndarray]:
-        """How each env's current episode started (its draws)."""
-        return {
-            "episode_index": self.ist[:, K.I_EPISODE].copy(),
-            "start_frame": self.ist[:, K.I_FRAME].copy(),
-            "start": self.fs[:, [K.F_X, K.F_Y]].copy(),
-            "target": self.fs[:, [K.F_TX, K.F_TY]].copy(),
-        }
-
-    def reward_terms(self) -> dict[str, np.ndarray]:
-        return {name: self.terms[:, k].copy() for k, name in enumerate(TERMS)}

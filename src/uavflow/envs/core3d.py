@@ -9,19 +9,18 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
-from uavflow.envs import kernel as K
 from uavflow.envs import kernel3d as K3
 from uavflow.envs.config import resolve_time_mode
 from uavflow.envs.config3d import EnvConfig3D, Volume
-from uavflow.envs.core import OVERRIDES, start_frame_range
+from uavflow.envs.core import CoreBase, start_frame_range
 from uavflow.envs.dynamics3d import flow_arrays3d
-from uavflow.envs.reward import N_TERMS, TERMS, reward_params
+from uavflow.envs.reward import reward_params
 from uavflow.envs.sensors3d import N_RAYS3D, ray_table
 from uavflow.errors import ConfigError, UavflowError
 from uavflow.flow.dataset import FlowField3D, open_flow3d
@@ -45,8 +44,11 @@ def _volume_hits_boxes(vol: Volume, boxes: np.ndarray) -> bool:
     return bool(np.any(np.all((lo <= boxes[:, 1::2]) & (boxes[:, 0::2] <= hi), axis=1)))
 
 
-class EnvCore3D:
+class EnvCore3D(CoreBase):
     """N 3D urban-navigation environments: packed parameters, state arrays, kernel calls."""
+
+    col_t, col_ret = K3.F_T, K3.F_RET
+    col_pos, col_target = [K3.F_X, K3.F_Y, K3.F_Z], [K3.F_TX, K3.F_TY, K3.F_TZ]
 
     def __init__(self, num_envs: int, flow: FlowLike3D,
                  config: EnvConfig3D | dict | str | None):
@@ -67,12 +69,7 @@ class EnvCore3D:
                                   "above the ground")
             if _volume_hits_boxes(vol, self.boxes):
                 raise ConfigError(f"{name} {vol.x} x {vol.y} x {vol.z} overlaps a building")
-        self.dt = cfg.dt if cfg.dt is not None else f.dt
-        if not self.dt > 0:
-            raise ConfigError("the flow has a single frame, so set the env's dt explicitly")
-        self.flow_speed = cfg.flow_speed if cfg.flow_speed is not None else f.v_ref
-        self.speed_cap = cfg.speed_cap if cfg.speed_cap is not None else (
-            cfg.speed_cap_factor * self.flow_speed)
+        self._resolve_scales(cfg, f)
         self.vertical_speed_cap = (cfg.vertical_speed_cap if cfg.vertical_speed_cap is not None
                                    else cfg.vertical_speed_cap_factor * self.flow_speed)
         if cfg.body is None and not (self.speed_cap > 0 and self.vertical_speed_cap > 0):
@@ -126,42 +123,13 @@ class EnvCore3D:
             low, high = np.concatenate([low, -m]), np.concatenate([high, m])
         self.observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
 
-        n = self.n
-        self.fs = np.zeros((n, K3.F_SIZE))
-        self.ist = np.zeros((n, K.I_SIZE), dtype=np.int64)
-        self.ist[:, K.I_DONE] = 1
-        self.seeds = np.zeros(n, dtype=np.uint64)
-        self.seeded = False
-        self.obs = np.zeros((n, self.observation_space.shape[0]), dtype=np.float32)
-        self.rew = np.zeros(n)
-        self.terminated = np.zeros(n, dtype=bool)
-        self.truncated = np.zeros(n, dtype=bool)
-        self.ended = np.zeros(n, dtype=bool)
-        self.reset_now = np.zeros(n, dtype=bool)
-        self.terms = np.zeros((n, N_TERMS))
+        self._alloc_state(K3.F_SIZE, self.observation_space.shape[0])
 
     def _kernel_args(self) -> tuple:
         return (self.params, self.times, self.uvw, self.grid, self.boxes, self.table, self.obs)
 
-    # -- episodes ---------------------------------------------------------------
-    def reset(self, mask: np.ndarray, seeds: Sequence[int] | None,
-              overrides: Mapping[str, Any] | None = None) -> None:
-        """New episodes where ``mask`` (as :meth:`EnvCore.reset`; overrides ``start`` and
-        ``target`` are (x, y, z))."""
-        idx = np.flatnonzero(mask)
-        unknown = set(overrides or {}) - set(OVERRIDES)
-        if unknown:
-            raise UavflowError(f"unknown reset option(s) {sorted(unknown)}; "
-                               f"known: {list(OVERRIDES)} (and reset_mask for the vector env)")
-        if seeds is not None:
-            self.seeds[idx] = [K.seed_to_u64(s) for s in seeds]
-            self.ist[idx, K.I_EPISODE] = 0
-        else:
-            self.ist[idx, K.I_EPISODE] += 1
-        K3.reset_envs3d(mask, True, self.fs, self.ist, self.seeds, *self._kernel_args())
-        if overrides:
-            self._override(idx, overrides)
-            K3.reset_envs3d(mask, False, self.fs, self.ist, self.seeds, *self._kernel_args())
+    def _reset_kernel(self, mask: np.ndarray, draw: bool) -> None:
+        K3.reset_envs3d(mask, draw, self.fs, self.ist, self.seeds, *self._kernel_args())
 
     def _override(self, idx: np.ndarray, overrides: Mapping[str, Any]) -> None:
         m = idx.size
@@ -178,43 +146,9 @@ class EnvCore3D:
             v0 = self.config.initial_speed
             self.fs[idx, K3.F_PSI] = (psi + np.pi) % (2 * np.pi) - np.pi
             self.fs[idx, K3.F_VX], self.fs[idx, K3.F_VZ] = v0 * np.cos(psi), v0 * np.sin(psi)
-        if "frame" in overrides:
-            fr = np.broadcast_to(np.asarray(overrides["frame"], np.int64), (m,))
-            if np.any((fr < 0) | (fr >= self.flow.nt)):
-                raise UavflowError(f"frame must be in [0, {self.flow.nt})")
-            self.ist[idx, K.I_FRAME] = fr
-            self.fs[idx, K3.F_T] = self.times[fr]
+        self._override_frame(idx, overrides)
 
-    def step(self, actions: np.ndarray) -> None:
-        a = np.asarray(actions, dtype=np.float64)
-        if a.shape != (self.n, 3):
-            a = a.reshape(self.n, 3)
-        if not np.isfinite(a).all():
-            raise UavflowError("actions must be finite (got NaN or inf)")
+    def _step_kernel(self, a: np.ndarray) -> None:
         K3.step_envs3d(a, self.fs, self.ist, self.seeds, self.params, self.rparams, self.times,
                        self.uvw, self.grid, self.boxes, self.table, self.obs, self.rew,
                        self.terminated, self.truncated, self.ended, self.reset_now, self.terms)
-
-    # -- facts for infos -----------------------------------------------------------
-    def episode_stats(self) -> dict[str, np.ndarray]:
-        """Per-env statistics of the current (or just ended) episode."""
-        return {
-            "outcome": self.ist[:, K.I_OUTCOME].astype(np.int8),
-            "episode_return": self.fs[:, K3.F_RET].copy(),
-            "episode_length": self.ist[:, K.I_STEPS].copy(),
-            "energy": self.fs[:, K3.F_ENERGY].copy(),
-            "path_length": self.fs[:, K3.F_PATH].copy(),
-            "flight_time": self.ist[:, K.I_STEPS] * self.dt,
-        }
-
-    def start_facts(self) -> dict[str, np.ndarray]:
-        """How each env's current episode started (its draws)."""
-        return {
-            "episode_index": self.ist[:, K.I_EPISODE].copy(),
-            "start_frame": self.ist[:, K.I_FRAME].copy(),
-            "start": self.fs[:, [K3.F_X, K3.F_Y, K3.F_Z]].copy(),
-            "target": self.fs[:, [K3.F_TX, K3.F_TY, K3.F_TZ]].copy(),
-        }
-
-    def reward_terms(self) -> dict[str, np.ndarray]:
-        return {name: self.terms[:, k].copy() for k, name in enumerate(TERMS)}

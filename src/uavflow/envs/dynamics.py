@@ -25,26 +25,28 @@ import weakref
 import numpy as np
 from numba import njit
 
-from uavflow.flow.dataset import FlowField
+from uavflow.flow.dataset import FlowField, FlowField3D
 
 # Layout of the ``grid`` vector that describes a flow record to the kernels.
 G_X0, G_Y0, G_T0, G_DX, G_DY, G_DT, G_NX, G_NY, G_NT, G_PX, G_PY, G_WRAP = range(12)
 GRID_SIZE = 12
 
-# Packed (u, v) per open FlowField: N single envs on one record (SB3's DummyVecEnv) share
+# Packed velocity per open record: N single envs on one record (SB3's DummyVecEnv) share
 # one copy instead of holding N (64 envs x 70 MB for the built-in flow). The kernels only read it.
 _PACKED: dict[int, tuple[weakref.ref, np.ndarray]] = {}
 
 
-def _packed_uv(flow: FlowField) -> np.ndarray:
+def packed_velocity(flow: FlowField | FlowField3D, components: tuple[str, ...]) -> np.ndarray:
+    """The record's velocity ``components`` (arrays ``(time, ...space)``) as one flat float32
+    copy ordered ``(...space, time, component)``, cached per open record (2D and 3D)."""
     hit = _PACKED.get(id(flow))
     if hit is not None and hit[0]() is flow:
         return hit[1]
-    uv = np.stack([flow.u, flow.v], axis=-1).transpose(1, 2, 0, 3)
-    uv = np.ascontiguousarray(uv, dtype=np.float32).reshape(-1)
-    _PACKED[id(flow)] = (weakref.ref(flow), uv)
+    packed = np.moveaxis(np.stack([getattr(flow, c) for c in components], axis=-1), 0, -2)
+    packed = np.ascontiguousarray(packed, dtype=np.float32).reshape(-1)
+    _PACKED[id(flow)] = (weakref.ref(flow), packed)
     weakref.finalize(flow, _PACKED.pop, id(flow), None)
-    return uv
+    return packed
 
 
 def flow_arrays(flow: FlowField, time_mode: str) -> tuple[np.ndarray, np.ndarray]:
@@ -54,7 +56,7 @@ def flow_arrays(flow: FlowField, time_mode: str) -> tuple[np.ndarray, np.ndarray
     Time varies fastest: consecutive frames of a node share a cache line, and an
     environment advances about one frame per step, so its next step mostly reads
     lines it has just read (this is what keeps a large record from being memory bound)."""
-    uv = _packed_uv(flow)
+    uv = packed_velocity(flow, ("u", "v"))
     grid = np.zeros(GRID_SIZE)
     grid[[G_X0, G_Y0, G_T0]] = flow.x[0], flow.y[0], flow.time[0]
     grid[[G_DX, G_DY, G_DT]] = flow.dx, flow.dy, flow.dt

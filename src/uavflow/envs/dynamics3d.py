@@ -32,33 +32,16 @@ terminal air-relative speed under a constant thrust ``T/m`` is ``sqrt(T / (m kap
 from __future__ import annotations
 
 import math
-import weakref
 
 import numpy as np
 from numba import njit
 
-from uavflow.envs.dynamics import _axis, cap_speed
+from uavflow.envs.dynamics import _axis, cap_speed, packed_velocity
 from uavflow.flow.dataset import FlowField3D
 
 (G_X0, G_Y0, G_Z0, G_T0, G_DX, G_DY, G_DZ, G_DT, G_NX, G_NY, G_NZ, G_NT, G_PZ,
  G_WRAP) = range(14)
 GRID_SIZE = 14
-
-_PACKED: dict[int, tuple[weakref.ref, np.ndarray]] = {}
-
-
-def _packed_uvw(flow: FlowField3D) -> np.ndarray:
-    """One packed copy per open record, shared by every env on it (as in 2D)."""
-    hit = _PACKED.get(id(flow))
-    if hit is not None and hit[0]() is flow:
-        return hit[1]
-    # (time, z, y, x, c) -> (z, y, x, time, c): time fastest but for the component.
-    uvw = np.stack([flow.u, flow.v, flow.w], axis=-1).transpose(1, 2, 3, 0, 4)
-    uvw = np.ascontiguousarray(uvw, dtype=np.float32).reshape(-1)
-    _PACKED[id(flow)] = (weakref.ref(flow), uvw)
-    weakref.finalize(flow, _PACKED.pop, id(flow), None)
-    return uvw
-
 
 def flow_arrays3d(flow: FlowField3D, time_mode: str) -> tuple[np.ndarray, np.ndarray]:
     """``(uvw, grid)`` for the kernels: float32 (u, v, w) flattened as
@@ -71,7 +54,7 @@ def flow_arrays3d(flow: FlowField3D, time_mode: str) -> tuple[np.ndarray, np.nda
     grid[[G_NX, G_NY, G_NZ, G_NT]] = flow.x.size, flow.y.size, flow.z.size, flow.nt
     grid[G_PZ] = float(flow.periodic_z)
     grid[G_WRAP] = 1.0 if time_mode == "wrap" else 0.0
-    return _packed_uvw(flow), grid
+    return packed_velocity(flow, ("u", "v", "w")), grid
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -131,11 +131,20 @@ def _reset_one(i: int, fs: np.ndarray, ist: np.ndarray, seeds: np.ndarray, p: np
     fs[i, F_TH] = wrap_angle(th)
     fs[i, F_VX] = p[P_V0] * math.cos(th)
     fs[i, F_VY] = p[P_V0] * math.sin(th)
-    fs[i, F_OM] = 0.0
-    fs[i, F_T] = times[frame]
-    fs[i, F_RET] = 0.0
-    fs[i, F_ENERGY] = 0.0
-    fs[i, F_PATH] = 0.0
+    start_clock(i, frame, times[frame], F_OM, F_T, F_RET, fs, ist)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def start_clock(i: int, frame: int, t: float, om: int, tc: int, ret: int, fs: np.ndarray,
+                ist: np.ndarray) -> None:
+    """The drawn episode's common start (2D and 3D, whose float layouts name the columns):
+    no yaw rate (column ``om``), time ``t`` (``tc``), zero return, energy and path
+    (``ret``, ``ret + 1``, ``ret + 2``), the integer state at its first step."""
+    fs[i, om] = 0.0
+    fs[i, tc] = t
+    fs[i, ret] = 0.0
+    fs[i, ret + 1] = 0.0
+    fs[i, ret + 2] = 0.0
     ist[i, I_STEPS] = 0
     ist[i, I_DONE] = 0
     ist[i, I_FRAME] = frame
@@ -251,17 +260,30 @@ def _finish(i: int, s: tuple[float, ...], t: float, a: float, wd: float, fs: np.
     step_terms(rp, d_prev, d, rays, RAY_ANGLES, a, wd, v_prop, terms[i])
 
     seg = _norm(x - x0, y - y0)
-    steps = ist[i, I_STEPS] + 1
-    ist[i, I_STEPS] = steps
     outcome = _segment_outcome(x0, y0, x, y, seg, d, fs[i, F_TX], fs[i, F_TY], p[P_RADIUS],
                                rects, circles, xmin, xmax, ymin, ymax)
+    settle(i, outcome, p[P_MAX_STEPS], v_prop * dt, seg, F_RET, fs, ist, rp, rew, terminated,
+           truncated, ended, terms)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def settle(i: int, outcome: int, max_steps: float, energy: float, seg: float, ret: int,
+           fs: np.ndarray, ist: np.ndarray, rp: np.ndarray, rew: np.ndarray,
+           terminated: np.ndarray, truncated: np.ndarray, ended: np.ndarray,
+           terms: np.ndarray) -> None:
+    """The end of env i's step (2D and 3D): count it, the terminal bonus of ``outcome`` (a
+    timeout at ``max_steps``), the reward as the sum of ``terms[i]``, the episode sums in
+    columns ``ret`` (return), ``ret + 1`` (energy, += ``energy``), ``ret + 2`` (path,
+    += ``seg``) and the end flags."""
+    steps = ist[i, I_STEPS] + 1
+    ist[i, I_STEPS] = steps
     if outcome == CRASH:
         bonus = rp[R_CRASH]
     elif outcome == OUT_OF_BOUNDS:
         bonus = rp[R_OOB]
     elif outcome == SUCCESS:
         bonus = rp[R_SUCCESS]
-    elif steps >= p[P_MAX_STEPS]:
+    elif steps >= max_steps:
         outcome, bonus = TIMEOUT, rp[R_TIMEOUT]
     else:
         bonus = 0.0
@@ -270,15 +292,34 @@ def _finish(i: int, s: tuple[float, ...], t: float, a: float, wd: float, fs: np.
     for k in range(N_TERMS):
         r += terms[i, k]
     rew[i] = r
-    fs[i, F_RET] += r
-    fs[i, F_ENERGY] += v_prop * dt
-    fs[i, F_PATH] += seg
+    fs[i, ret] += r
+    fs[i, ret + 1] += energy
+    fs[i, ret + 2] += seg
     if outcome != RUNNING:
         ist[i, I_DONE] = 1
         ist[i, I_OUTCOME] = outcome
         ended[i] = True
         terminated[i] = outcome != TIMEOUT
         truncated[i] = outcome == TIMEOUT
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def autoresets(i: int, ist: np.ndarray, rew: np.ndarray, terminated: np.ndarray,
+               truncated: np.ndarray, ended: np.ndarray, reset_now: np.ndarray,
+               terms: np.ndarray) -> bool:
+    """Clear env i's step flags; True when its episode ended on the previous step, so this
+    step (NEXT_STEP autoreset) starts the next episode with reward 0 (2D and 3D)."""
+    terminated[i] = False
+    truncated[i] = False
+    ended[i] = False
+    reset_now[i] = ist[i, I_DONE] != 0
+    if not reset_now[i]:
+        return False
+    ist[i, I_EPISODE] += 1
+    rew[i] = 0.0
+    for k in range(N_TERMS):
+        terms[i, k] = 0.0
+    return True
 
 
 @njit(cache=True, error_model="numpy")
@@ -293,16 +334,8 @@ def step_envs(actions: np.ndarray, fs: np.ndarray, ist: np.ndarray, seeds: np.nd
     amax, wmax = p[P_AMAX], p[P_WMAX]
     xmin, xmax, ymin, ymax = p[P_XMIN], p[P_XMAX], p[P_YMIN], p[P_YMAX]
     for i in range(fs.shape[0]):
-        terminated[i] = False
-        truncated[i] = False
-        ended[i] = False
-        reset_now[i] = ist[i, I_DONE] != 0
-        if reset_now[i]:
-            ist[i, I_EPISODE] += 1
+        if autoresets(i, ist, rew, terminated, truncated, ended, reset_now, terms):
             _begin(i, True, fs, ist, seeds, p, times, uv, grid, rects, circles, rays, obs)
-            rew[i] = 0.0
-            for k in range(N_TERMS):
-                terms[i, k] = 0.0
             continue
         a = min(max(actions[i, 0], -amax), amax)
         wd = min(max(actions[i, 1], -wmax), wmax)

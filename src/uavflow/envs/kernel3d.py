@@ -5,7 +5,9 @@ One ``@njit`` loop over the environments: NEXT_STEP autoreset, RK4 in the 3D flo
 terms, the outcome and the episode statistics, with no numpy temporaries. Shared with the
 2D kernel: the counter-based generator (:func:`~uavflow.envs.kernel.uniform`), the outcome
 codes, the integer state layout, the segment's first-event rule
-(:func:`~uavflow.envs.kernel.first_event`), :func:`~uavflow.envs.dynamics.wrap_angle` and the
+(:func:`~uavflow.envs.kernel.first_event`), the episode start, autoreset and end-of-step
+bookkeeping (:func:`~uavflow.envs.kernel.start_clock`, :func:`~uavflow.envs.kernel.autoresets`,
+:func:`~uavflow.envs.kernel.settle`), :func:`~uavflow.envs.dynamics.wrap_angle` and the
 reward terms (:func:`~uavflow.envs.reward.step_terms`).
 
 Reward, the 2D terms generalised:
@@ -33,31 +35,24 @@ from uavflow.envs.dynamics import wrap_angle
 from uavflow.envs.dynamics3d import advance3d, flow_velocity3d
 from uavflow.envs.kernel import (
     CRASH,
-    I_DONE,
     I_EPISODE,
-    I_FRAME,
-    I_OUTCOME,
     I_SIZE,
-    I_STEPS,
     OUT_OF_BOUNDS,
     RUNNING,
     SUCCESS,
-    TIMEOUT,
+    autoresets,
     first_event,
+    settle,
+    start_clock,
     uniform,
 )
 from uavflow.envs.reward import (
-    N_TERMS,
-    R_CRASH,
     R_DECAY,
     R_ENERGY_AUTHORS,
     R_OBS,
-    R_OOB,
-    R_SUCCESS,
-    R_TIMEOUT,
     step_terms,
 )
-from uavflow.envs.sensors import N_RAYS, RAY_ANGLES
+from uavflow.envs.sensors import N_RAYS, RAY_ANGLES, ray_round
 from uavflow.envs.sensors3d import N_RAYS3D, cast_ray3d, cast_rays3d, inside_box
 
 __all__ = ["I_SIZE", "reset_envs3d", "step_envs3d"]
@@ -88,16 +83,7 @@ def ray_sphere(ox: float, oy: float, oz: float, dx: float, dy: float, dz: float,
     """Distance along the (unit-direction) ray to the closed ball, or inf (the 3D
     :func:`~uavflow.envs.sensors.ray_circle`)."""
     px, py, pz = ox - xc, oy - yc, oz - zc
-    b = px * dx + py * dy + pz * dz
-    c = px * px + py * py + pz * pz - r * r
-    disc = b * b - c
-    if disc < 0.0:
-        return np.inf
-    sq = math.sqrt(disc)
-    far = -b + sq
-    if far > 0.0 or (far == 0.0 and c < 0.0):
-        return max(-b - sq, 0.0)
-    return np.inf
+    return ray_round(px * dx + py * dy + pz * dz, px * px + py * py + pz * pz - r * r)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -144,15 +130,7 @@ def _reset_one(i: int, fs: np.ndarray, ist: np.ndarray, seeds: np.ndarray, p: np
     fs[i, F_VX] = p[P_V0] * math.cos(psi)
     fs[i, F_VY] = 0.0
     fs[i, F_VZ] = p[P_V0] * math.sin(psi)
-    fs[i, F_OM] = 0.0
-    fs[i, F_T] = times[frame]
-    fs[i, F_RET] = 0.0
-    fs[i, F_ENERGY] = 0.0
-    fs[i, F_PATH] = 0.0
-    ist[i, I_STEPS] = 0
-    ist[i, I_DONE] = 0
-    ist[i, I_FRAME] = frame
-    ist[i, I_OUTCOME] = RUNNING
+    start_clock(i, frame, times[frame], F_OM, F_T, F_RET, fs, ist)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -248,34 +226,10 @@ def _finish(i: int, s: tuple[float, ...], t: float, a_lin: float, wd: float, fs:
     terms[i, 1] = -rp[R_OBS] * math.exp(-rp[R_DECAY] * d_min)
 
     seg = _norm3(x - x0, y - y0, z - z0)
-    steps = ist[i, I_STEPS] + 1
-    ist[i, I_STEPS] = steps
     outcome = segment_outcome3d(x0, y0, z0, x, y, z, seg, d, fs[i, F_TX], fs[i, F_TY],
                                 fs[i, F_TZ], p[P_RADIUS], boxes, p)
-    if outcome == CRASH:
-        bonus = rp[R_CRASH]
-    elif outcome == OUT_OF_BOUNDS:
-        bonus = rp[R_OOB]
-    elif outcome == SUCCESS:
-        bonus = rp[R_SUCCESS]
-    elif steps >= p[P_MAX_STEPS]:
-        outcome, bonus = TIMEOUT, rp[R_TIMEOUT]
-    else:
-        bonus = 0.0
-    terms[i, N_TERMS - 1] = bonus
-    r = 0.0
-    for k in range(N_TERMS):
-        r += terms[i, k]
-    rew[i] = r
-    fs[i, F_RET] += r
-    fs[i, F_ENERGY] += v_prop * p[P_DT]
-    fs[i, F_PATH] += seg
-    if outcome != RUNNING:
-        ist[i, I_DONE] = 1
-        ist[i, I_OUTCOME] = outcome
-        ended[i] = True
-        terminated[i] = outcome != TIMEOUT
-        truncated[i] = outcome == TIMEOUT
+    settle(i, outcome, p[P_MAX_STEPS], v_prop * p[P_DT], seg, F_RET, fs, ist, rp, rew,
+           terminated, truncated, ended, terms)
 
 
 @njit(cache=True, error_model="numpy")
@@ -290,16 +244,8 @@ def step_envs3d(actions: np.ndarray, fs: np.ndarray, ist: np.ndarray, seeds: np.
     dt, sub, cap, vcap = p[P_DT], int(p[P_SUB]), p[P_CAP], p[P_VCAP]
     amax, wmax, aymax = p[P_AMAX], p[P_WMAX], p[P_AYMAX]
     for i in range(fs.shape[0]):
-        terminated[i] = False
-        truncated[i] = False
-        ended[i] = False
-        reset_now[i] = ist[i, I_DONE] != 0
-        if reset_now[i]:
-            ist[i, I_EPISODE] += 1
+        if autoresets(i, ist, rew, terminated, truncated, ended, reset_now, terms):
             _begin(i, True, fs, ist, seeds, p, times, uvw, grid, boxes, table, rays, obs)
-            rew[i] = 0.0
-            for k in range(N_TERMS):
-                terms[i, k] = 0.0
             continue
         a = min(max(actions[i, 0], -amax), amax)
         wd = min(max(actions[i, 1], -wmax), wmax)

@@ -75,8 +75,13 @@ def ray_circle(ox: float, oy: float, dx: float, dy: float, xc: float, yc: float,
                r: float) -> float:
     """Distance along the (unit-direction) ray to the closed disc, or inf."""
     px, py = ox - xc, oy - yc
-    b = px * dx + py * dy
-    c = px * px + py * py - r * r
+    return ray_round(px * dx + py * dy, px * px + py * py - r * r)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def ray_round(b: float, c: float) -> float:
+    """Distance along a unit-direction ray to a closed disc or ball, from ``b = p . d`` and
+    ``c = |p|^2 - r^2`` (p the origin relative to the centre), or inf (2D and 3D)."""
     disc = b * b - c
     if disc < 0.0:
         return np.inf
@@ -85,6 +90,19 @@ def ray_circle(ox: float, oy: float, dx: float, dy: float, xc: float, yc: float,
     if far > 0.0 or (far == 0.0 and c < 0.0):
         return max(-b - sq, 0.0)
     return np.inf
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def ground_hit(oy: float, dy: float, y_ground: float, best: float) -> float:
+    """``best`` shortened to where the ray from height ``oy`` going ``dy`` meets the ground
+    ``y = y_ground`` (0 when it starts on or under it heading down; 2D and 3D)."""
+    if oy <= y_ground and dy <= 0.0:
+        return 0.0
+    if dy < 0.0:
+        s = (oy - y_ground) / -dy
+        if s < best:
+            return s
+    return best
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -112,12 +130,7 @@ def cast_ray(ox: float, oy: float, dx: float, dy: float, rects: np.ndarray, circ
         if s < best:
             best = s
     if ground:
-        if oy <= y_ground and dy <= 0.0:
-            best = 0.0
-        elif dy < 0.0:
-            s = (oy - y_ground) / -dy
-            if s < best:
-                best = s
+        best = ground_hit(oy, dy, y_ground, best)
     return best
 
 

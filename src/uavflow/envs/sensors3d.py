@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-from uavflow.envs.sensors import AHEAD, N_RAYS, RAY_ANGLES, SNAP, _slab
+from uavflow.envs.sensors import AHEAD, N_RAYS, RAY_ANGLES, SNAP, _slab, ground_hit
 
 N_RAYS3D = N_RAYS + 3
 UP, DOWN, BELOW = N_RAYS, N_RAYS + 1, N_RAYS + 2  # indices of the inclined and the down ray
@@ -84,12 +84,7 @@ def cast_ray3d(ox: float, oy: float, oz: float, dx: float, dy: float, dz: float,
         if s < best:
             best = s
     if ground:
-        if oy <= y_ground and dy <= 0.0:
-            best = 0.0
-        elif dy < 0.0:
-            s = (oy - y_ground) / -dy
-            if s < best:
-                best = s
+        best = ground_hit(oy, dy, y_ground, best)
     return best
 
 

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 
 from uavflow.envs.config import EnvConfig
-from uavflow.envs.core import EnvCore, FlowLike
+from uavflow.envs.core import CoreBase, EnvCore, FlowLike
 from uavflow.envs.kernel import OUTCOME_CODES, OUTCOMES
 from uavflow.envs.render import RENDER_FPS, RENDER_MODES, EnvRenderer, check_render_mode
 from uavflow.errors import UavflowError
@@ -180,14 +180,18 @@ class UrbanFlowEnv(gym.Env[np.ndarray, np.ndarray]):
     def __init__(self, flow: FlowLike = None, config: EnvConfig | dict | str | None = None,
                  render_mode: str | None = None) -> None:
         self.render_mode = check_render_mode("UrbanFlowEnv", render_mode)
-        self.core = EnvCore(1, flow, config)
-        self.config = self.core.config
-        self.flow = self.core.flow
-        self.action_space = self.core.action_space
-        self.observation_space = self.core.observation_space
+        self._attach(EnvCore(1, flow, config))
+        self._renderer = EnvRenderer(self.core, render_mode) if render_mode else None
+
+    def _attach(self, core: CoreBase) -> None:
+        """Drive ``core`` (one env; 2D or 3D): its config, flow and spaces."""
+        self.core = core
+        self.config = core.config
+        self.flow = core.flow
+        self.action_space = core.action_space
+        self.observation_space = core.observation_space
         self._mask = np.ones(1, dtype=bool)
         self._active = False
-        self._renderer = EnvRenderer(self.core, render_mode) if render_mode else None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import numpy as np
 from gymnasium.vector import AutoresetMode
-from gymnasium.vector.utils import batch_space
 
 from uavflow.envs.config3d import EnvConfig3D
 from uavflow.envs.core3d import EnvCore3D, FlowLike3D
@@ -160,13 +158,7 @@ class UrbanFlow3DEnv(UrbanFlowEnv):
         # A render mode is accepted (SB3's make_vec_env asks for "rgb_array" by default)
         # but render() refuses until there is a 3D renderer.
         self.render_mode = check_render_mode("UrbanFlow3DEnv", render_mode)
-        self.core = EnvCore3D(1, flow, config)  # type: ignore[assignment]
-        self.config = self.core.config
-        self.flow = self.core.flow
-        self.action_space = self.core.action_space
-        self.observation_space = self.core.observation_space
-        self._mask = np.ones(1, dtype=bool)
-        self._active = False
+        self._attach(EnvCore3D(1, flow, config))
         self._renderer = None
 
     def render(self) -> None:  # type: ignore[override]
@@ -186,16 +178,8 @@ class UrbanFlow3DVectorEnv(UrbanFlowVectorEnv):
     def __init__(self, num_envs: int, flow: FlowLike3D = None,
                  config: EnvConfig3D | dict | str | None = None,
                  render_mode: str | None = None) -> None:
-        self.core = EnvCore3D(num_envs, flow, config)  # type: ignore[assignment]
-        self.num_envs = self.core.n
-        self.config = self.core.config
-        self.flow = self.core.flow
-        self.single_action_space = self.core.action_space
-        self.single_observation_space = self.core.observation_space
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self._attach(EnvCore3D(num_envs, flow, config))
         self.render_mode = check_render_mode("UrbanFlow3DVectorEnv", render_mode)
-        self._started = False
         self._renderer = None
 
     def render(self) -> None:  # type: ignore[override]

@@ -10,7 +10,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uavflow.envs.config import EnvConfig
-from uavflow.envs.core import EnvCore, FlowLike
+from uavflow.envs.core import CoreBase, EnvCore, FlowLike
 from uavflow.envs.kernel import OUTCOME_CODES
 from uavflow.envs.render import RENDER_FPS, RENDER_MODES, EnvRenderer, check_render_mode
 from uavflow.errors import UavflowError
@@ -58,17 +58,21 @@ class UrbanFlowVectorEnv(VectorEnv):
                  config: EnvConfig | dict | str | None = None,
                  render_mode: str | None = None) -> None:
         render_mode = check_render_mode("UrbanFlowVectorEnv", render_mode)
-        self.core = EnvCore(num_envs, flow, config)
-        self.num_envs = self.core.n
-        self.config = self.core.config
-        self.flow = self.core.flow
-        self.single_action_space = self.core.action_space
-        self.single_observation_space = self.core.observation_space
+        self._attach(EnvCore(num_envs, flow, config))
+        self.render_mode = render_mode
+        self._renderer = EnvRenderer(self.core, render_mode) if render_mode else None
+
+    def _attach(self, core: CoreBase) -> None:
+        """Drive ``core`` (2D or 3D): its config, flow and batched spaces."""
+        self.core = core
+        self.num_envs = core.n
+        self.config = core.config
+        self.flow = core.flow
+        self.single_action_space = core.action_space
+        self.single_observation_space = core.observation_space
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.render_mode = render_mode
         self._started = False
-        self._renderer = EnvRenderer(self.core, render_mode) if render_mode else None
 
     def reset(self, *, seed: int | list[int] | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
