@@ -3,7 +3,8 @@
 :func:`paper_geometry_flow` builds a valid flow record (a :class:`FlowField`)
 on the paper's domain x in [-2, 4], y in [0, 3] with its two buildings, in a
 fraction of a second and a few MB, so environment and agent tests need not load
-the built-in DNS stand-in; :func:`paper_geometry_flow3d` does the same for the 3D env.
+the built-in DNS stand-in; :func:`paper_geometry_flow3d` does the same for the 3D env
+(:func:`paper_geometry_dataset3d` its dataset, to save).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+import xarray as xr
 
 from uavflow.flow.dataset import (
     FlowField,
@@ -87,8 +89,27 @@ def paper_geometry_flow3d(
     amplitude: float = 0.4,
     buildings: bool = True,
 ) -> FlowField3D:
-    """A synthetic 3D record on the 3D generator's domain (x [-2, 4], y [0, 3], z [-2, 2])
-    with its two boxes, periodic in time, in a fraction of a second.
+    """:func:`paper_geometry_dataset3d` opened as a :class:`FlowField3D`."""
+    return FlowField3D.from_dataset(paper_geometry_dataset3d(
+        kind, frames=frames, dt=dt, spacing=spacing, u0=u0, v0=v0, w0=w0,
+        amplitude=amplitude, buildings=buildings))
+
+
+def paper_geometry_dataset3d(
+    kind: Literal["waves", "uniform"] = "waves",
+    *,
+    frames: int = 12,
+    dt: float = 0.0875,
+    spacing: float = 0.25,
+    u0: float = 1.0,
+    v0: float = 0.0,
+    w0: float = 0.0,
+    amplitude: float = 0.4,
+    buildings: bool = True,
+) -> xr.Dataset:
+    """A synthetic 3D record (the dataset, to save) on the 3D generator's domain
+    (x [-2, 4], y [0, 3], z [-2, 2]) with its two boxes,
+    periodic in time, in a fraction of a second.
 
     - ``"waves"``: ``u = u0 + A sin(2x - w1 t) cos(y) cos(z)``,
       ``v = v0 + A cos(x + w2 t) sin(2y)``, ``w = w0 + A sin(z + x - w1 t) sin(y)``;
@@ -114,4 +135,4 @@ def paper_geometry_flow3d(
     ds = make_flow_dataset3d(x, y, z, t, u, v, wz, solid, boxes, title=f"synthetic 3D {kind} flow",
                              source="uavflow.envs.testing", provenance_json="{}",
                              attrs={"periodic_time": 1})
-    return FlowField3D.from_dataset(ds)
+    return ds

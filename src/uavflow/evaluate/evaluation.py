@@ -81,19 +81,25 @@ def step_checkpoints(run: RunInfo) -> list[Path]:
     return sorted((run.path / "checkpoints").glob("step_*.pt"))
 
 
-def _same_geometry(a: FlowField, b: FlowField) -> str | None:
-    """Why two flows do not share a geometry (domain, buildings), or None."""
+def _same_geometry(a: Any, b: Any) -> str | None:
+    """Why two flows (2D or 3D) do not share a geometry (domain, buildings), or None."""
+    if type(a) is not type(b):
+        return f"a {len(a.bounds) // 2}D vs a {len(b.bounds) // 2}D record"
     if not np.allclose(a.bounds, b.bounds, atol=1e-9):
         return f"domain {a.bounds} vs {b.bounds}"
     if a.obstacles.shape != b.obstacles.shape or not np.allclose(a.obstacles, b.obstacles,
                                                                    atol=1e-9):
         return f"buildings {a.obstacles.tolist()} vs {b.obstacles.tolist()}"
-    if a.circles.shape != b.circles.shape or not np.allclose(a.circles, b.circles, atol=1e-9):
+    ca, cb = (getattr(f, "circles", np.zeros((0, 3))) for f in (a, b))
+    if ca.shape != cb.shape or not np.allclose(ca, cb, atol=1e-9):
         return "circular obstacles differ"
     return None
 
 
-def _flow_for_run(run: RunInfo, flow: str | os.PathLike[str] | None) -> FlowField:
+def _flow_for_run(run: RunInfo, flow: str | os.PathLike[str] | None) -> Any:
+    """The run's flow record to fly (2D or 3D, as the run's)."""
+    from uavflow.runs.trainer import open_any_flow
+
     cfg = run.config
     if flow is None:  # the run's evaluation record: the held-out one for built-in runs
         path = Path(cfg.eval_flow.path)
@@ -102,10 +108,10 @@ def _flow_for_run(run: RunInfo, flow: str | os.PathLike[str] | None) -> FlowFiel
         if sha256_file(path) != cfg.eval_flow.sha256:
             raise UavflowError(f"the run's evaluation flow {path} changed since the run "
                                f"started (sha256 mismatch); pass --flow")
-        return open_flow(path)
-    field = open_flow(_existing(flow))
+        return open_any_flow(path)
+    field = open_any_flow(_existing(flow))
     train_path = Path(cfg.flow.path)
-    reference = open_flow(train_path) if train_path.is_file() else None
+    reference = open_any_flow(train_path) if train_path.is_file() else None
     if reference is not None:
         why = _same_geometry(field, reference)
         if why:
@@ -121,13 +127,14 @@ def _existing(path: str | os.PathLike[str]) -> Path:
     return p
 
 
-def _make_env(flow: FlowField, config: EnvConfig, num_envs: int) -> Any:
-    from uavflow.envs.vector import UrbanFlowVectorEnv
+def _make_env(flow: Any, config: Any, num_envs: int) -> Any:
+    """The run layer's env for ``config`` (2D or 3D urban, Zermelo) on ``flow``."""
+    from uavflow.runs.trainer import make_env
 
-    return UrbanFlowVectorEnv(num_envs, flow, config)
+    return make_env(flow, config, num_envs)
 
 
-def _meta(flow: FlowField, env_config: EnvConfig, seed: int, episodes: int, num_envs: int
+def _meta(flow: Any, env_config: Any, seed: int, episodes: int, num_envs: int
           ) -> dict[str, Any]:
     path = flow.path
     return {
@@ -201,6 +208,9 @@ def evaluate_baseline(name: str, flow: str | os.PathLike[str] | FlowField | None
     run = None
     if run_dir is not None:
         run = open_run(run_dir)
+        if run.config.env_kind == "urban3d":
+            raise UavflowError(f"run {run.run_id} flies the 3D env: the baselines (straight, "
+                               "planner, optimal) do not fly it yet")
         field = _flow_for_run(run, flow if not isinstance(flow, FlowField) else None)
         env_config = run.config.eval_env
     else:

@@ -114,6 +114,9 @@ def plot_result(json_path: str | os.PathLike[str], out_dir: str | os.PathLike[st
     json_path, out = Path(json_path), Path(out_dir)
     doc = load_result(json_path)
     traj = load_trajectories(json_path)
+    if "start_volume" in doc["env"]:
+        raise UavflowError(f"{json_path.name} is an evaluation of the 3D env: its trajectory "
+                           "figures are not supported yet")
     flow_path = Path(doc["flow"]["path"])
     if not flow_path.is_file():
         raise UavflowError(f"the flow of {json_path.name} ({flow_path}) is missing")
@@ -166,6 +169,9 @@ def plot_run(run_dir: str | os.PathLike[str], result: str | os.PathLike[str] | N
     written.append(Written(render_learning_curve(
         metrics, out / "learning_curve.png", title=f"{algo} — {run.run_id}",
         colour=AGENT_COLOURS.get(algo, "tab:red")), "learning curve (return EMA ± std, SR/CR)"))
+    if run.config.env_kind == "urban3d":
+        raise UavflowError(f"wrote {written[0].path}; the trajectory, animation and mu/sigma "
+                           "figures of the 3D env are not supported yet")
 
     json_path, fresh = ensure_evaluation(run, result, episodes, seed)
     note = " (evaluated now)" if fresh else ""

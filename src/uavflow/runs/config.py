@@ -8,8 +8,10 @@ preset selectors::
      "training": {"total_steps": 200000}}
 
 ``env_kind`` picks the environment: ``"urban"`` (default; ``env`` is an env preset name
-plus :class:`~uavflow.envs.config.EnvConfig` overrides) or ``"zermelo"`` (``env`` holds
-:class:`~uavflow.envs.zermelo.ZermeloConfig` fields; there are no presets).
+plus :class:`~uavflow.envs.config.EnvConfig` overrides), ``"urban3d"`` (``uavflow/UrbanFlow3D-v0``
+on a 3D record: a preset name plus :class:`~uavflow.envs.config3d.EnvConfig3D` overrides) or
+``"zermelo"`` (``env`` holds :class:`~uavflow.envs.zermelo.ZermeloConfig` fields; there are
+no presets).
 
 Resolution order (later wins): agent/env preset < config file < ``--set key=value`` (dotted,
 value parsed as JSON, else taken as a string) < explicit CLI flags (``--flow``, ``--steps``,
@@ -28,12 +30,14 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 from uavflow import __version__
 from uavflow.agents.config import CONFIG_CLASSES, AgentConfig, PresetName, _preset_values
 from uavflow.envs.config import EnvConfig
+from uavflow.envs.config3d import EnvConfig3D
 from uavflow.envs.zermelo import ZermeloConfig
 from uavflow.errors import ConfigError
 
-EnvKind = Literal["urban", "zermelo"]
-ENV_CLASSES: dict[str, type[EnvConfig | ZermeloConfig]] = {"urban": EnvConfig,
-                                                            "zermelo": ZermeloConfig}
+EnvKind = Literal["urban", "urban3d", "zermelo"]
+AnyEnvConfig = EnvConfig | EnvConfig3D | ZermeloConfig
+ENV_CLASSES: dict[str, type[AnyEnvConfig]] = {"urban": EnvConfig, "urban3d": EnvConfig3D,
+                                              "zermelo": ZermeloConfig}
 _ZERMELO = TypeAdapter(ZermeloConfig)  # type-checks the fields of the plain dataclass
 
 
@@ -67,8 +71,8 @@ class RunConfig(_Frozen):
     flow: FlowRef
     eval_flow: FlowRef
     env_kind: EnvKind = "urban"
-    env: EnvConfig | ZermeloConfig
-    eval_env: EnvConfig | ZermeloConfig
+    env: AnyEnvConfig
+    eval_env: AnyEnvConfig
     agent: AgentConfig
     training: TrainingConfig = TrainingConfig()
     uavflow_version: str = __version__
@@ -99,9 +103,9 @@ class RunConfig(_Frozen):
         return self
 
 
-def _load_env(kind: str, data: dict[str, Any]) -> EnvConfig | ZermeloConfig:
-    if kind == "urban":
-        return EnvConfig.model_validate(data)
+def _load_env(kind: str, data: dict[str, Any]) -> AnyEnvConfig:
+    if kind != "zermelo":
+        return ENV_CLASSES[kind].model_validate(data)
     return _ZERMELO.validate_python(dataclasses.asdict(ZermeloConfig.load(data)))
 
 
@@ -152,7 +156,7 @@ def set_key(spec: dict[str, Any], key: str, value: Any, what: str = "override") 
     node[parts[-1]] = value
 
 
-def _env_config(kind: str, spec: Any, where: str) -> EnvConfig | ZermeloConfig:
+def _env_config(kind: str, spec: Any, where: str) -> AnyEnvConfig:
     if spec is not None and not isinstance(spec, dict):
         raise ConfigError(f"invalid config at {where}: must be an object")
     spec = dict(spec or {})
@@ -160,7 +164,7 @@ def _env_config(kind: str, spec: Any, where: str) -> EnvConfig | ZermeloConfig:
         if kind == "zermelo":
             return _load_env(kind, spec)
         preset = spec.pop("preset", "default")
-        return EnvConfig.preset(preset, **spec)
+        return ENV_CLASSES[kind].preset(preset, **spec)
     except ValidationError as exc:
         raise _error(exc, where) from None
     except ConfigError as exc:

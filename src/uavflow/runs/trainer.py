@@ -46,9 +46,10 @@ import torch
 from uavflow.agents import Agent, Policy, make_agent
 from uavflow.agents.rollout import OUTCOME_NAMES, summarize
 from uavflow.envs.config import EnvConfig
+from uavflow.envs.config3d import EnvConfig3D
 from uavflow.envs.zermelo import ZermeloConfig, ZermeloVectorEnv
 from uavflow.errors import ConfigError, UavflowError
-from uavflow.flow.dataset import FlowField, open_flow
+from uavflow.flow.dataset import FlowField, FlowField3D, is_volume, open_flow, open_flow3d
 from uavflow.io import atomic_write_json, atomic_write_text, sha256_file
 from uavflow.runs.checkpoint import load_checkpoint, save_checkpoint
 from uavflow.runs.config import FlowRef, RunConfig, load_run_config
@@ -63,12 +64,20 @@ PACKAGES = ("uavflow", "torch", "numpy", "gymnasium", "pydantic", "numba", "xarr
 
 
 # -- configuration checks that must pass before a run directory exists ------------------------
-def flow_ref(path: str | Path) -> tuple[FlowRef, FlowField]:
+AnyFlow = FlowField | FlowField3D
+
+
+def open_any_flow(path: str | Path) -> AnyFlow:
+    """Open and validate a 2D or a 3D (volume) flow record, whichever the file is."""
+    return open_flow3d(path) if is_volume(path) else open_flow(path)
+
+
+def flow_ref(path: str | Path) -> tuple[FlowRef, AnyFlow]:
     """Open (and so validate) a flow file and reference it by absolute path and sha256."""
     path = Path(path).expanduser().resolve()
     if not path.is_file():
         raise ConfigError(f"flow file {path} does not exist")
-    flow = open_flow(path)
+    flow = open_any_flow(path)
     return FlowRef(path=str(path), sha256=sha256_file(path)), flow
 
 
@@ -86,13 +95,28 @@ class Prepared:
     """A resolved config plus its opened flows (so they are read once)."""
 
     config: RunConfig
-    flow: FlowField
-    eval_flow: FlowField
+    flow: AnyFlow
+    eval_flow: AnyFlow
 
 
-def make_env(flow: FlowField | str, env_config: EnvConfig | ZermeloConfig, num_envs: int
-             ) -> gym.vector.VectorEnv:
-    """The batched env the config is for: Zermelo for a ZermeloConfig, else urban."""
+def make_env(flow: AnyFlow | str, env_config: EnvConfig | EnvConfig3D | ZermeloConfig,
+             num_envs: int) -> gym.vector.VectorEnv:
+    """The batched env the config is for: Zermelo for a ZermeloConfig, the 3D urban env for
+    an EnvConfig3D (on a 3D record), else urban (on a 2D one)."""
+    if isinstance(flow, str):
+        flow = open_any_flow(flow)
+    volume = isinstance(flow, FlowField3D)
+    if isinstance(env_config, EnvConfig3D):
+        if not volume:
+            raise ConfigError("env_kind 'urban3d' needs a 3D flow record (dims time, z, y, x; "
+                              "`uavflow flow generate urban3d` writes one)")
+        from uavflow.envs.urban3d import UrbanFlow3DVectorEnv
+
+        return UrbanFlow3DVectorEnv(num_envs, flow, env_config)
+    if volume:
+        raise ConfigError(f"{flow.path or 'the flow'} is a 3D record: fly it with "
+                          "--set env_kind=urban3d, or fly its 2D slice (the *_slice.nc "
+                          "record written beside it)")
     if isinstance(env_config, ZermeloConfig):
         return ZermeloVectorEnv(num_envs, flow, env_config)
     from uavflow.envs import UrbanFlowVectorEnv
@@ -100,21 +124,22 @@ def make_env(flow: FlowField | str, env_config: EnvConfig | ZermeloConfig, num_e
     return UrbanFlowVectorEnv(num_envs, flow, env_config)
 
 
-def freeze_flow_constants(config: RunConfig, flow: FlowField) -> RunConfig:
+def freeze_flow_constants(config: RunConfig, flow: AnyFlow) -> RunConfig:
     """``config`` with what the env derives from the flow fixed from the training record:
-    the urban env's ``flow_speed`` (its speed cap is a multiple of it), for training and
+    the urban envs' ``flow_speed`` (their speed caps are multiples of it), for training and
     evaluation alike, so that a held-out record never changes the UAV's dynamics."""
-    if not isinstance(config.env, EnvConfig):
+    if not isinstance(config.env, EnvConfig | EnvConfig3D):
         return config
     update = {}
     for name in ("env", "eval_env"):
         env = getattr(config, name)
-        if env.flow_speed is None and env.speed_cap is None:
+        caps = (env.speed_cap, getattr(env, "vertical_speed_cap", env.speed_cap))
+        if env.flow_speed is None and None in caps:
             update[name] = env.model_copy(update={"flow_speed": flow.v_ref})
     return config.model_copy(update=update) if update else config
 
 
-def check(config: RunConfig, flow: FlowField, eval_flow: FlowField) -> Prepared:
+def check(config: RunConfig, flow: AnyFlow, eval_flow: AnyFlow) -> Prepared:
     """Build env and agent once so that every mistake surfaces before any file is written."""
     if config.training.tensorboard:
         _summary_writer_class()
@@ -380,14 +405,14 @@ class Trainer:
         atomic_write_text(self.run_dir / "timing.csv", _csv_text(self.timing))
 
 
-def _open_checked(ref: FlowRef) -> FlowField:
+def _open_checked(ref: FlowRef) -> AnyFlow:
     path = Path(ref.path)
     if not path.is_file():
         raise ConfigError(f"the run's flow file {path} is missing")
     if sha256_file(path) != ref.sha256:
         raise ConfigError(f"the run's flow file {path} changed since the run started "
                           f"(sha256 mismatch)")
-    return open_flow(path)
+    return open_any_flow(path)
 
 
 def _fmt(v: Any) -> str:
