@@ -1,5 +1,6 @@
-"""The run layer on the 3D env (env_kind "urban3d"): train, resume exact, evaluate, and the
-one-line refusals of what does not take a 3D run (yet), on a tiny synthetic 3D record."""
+"""The run layer on the 3D env (env_kind "urban3d"): train, resume exact, evaluate, the
+straight-line baseline in 3D, and the one-line refusals of what does not take a 3D run (yet),
+on tiny synthetic 3D records."""
 
 from __future__ import annotations
 
@@ -9,13 +10,21 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.cli_helpers import run_cli
 from tests.test_runs import assert_same_state
 from uavflow.envs.config3d import EnvConfig3D
-from uavflow.envs.testing import paper_geometry_dataset3d, paper_geometry_flow
-from uavflow.errors import ConfigError
+from uavflow.envs.testing import (
+    paper_geometry_dataset3d,
+    paper_geometry_flow,
+    paper_geometry_flow3d,
+)
+from uavflow.envs.urban3d import UrbanFlow3DVectorEnv
+from uavflow.errors import ConfigError, UavflowError
+from uavflow.evaluate.baselines import make_baseline
+from uavflow.evaluate.runner import run_episodes
 from uavflow.flow.dataset import open_flow3d, save_flow
 from uavflow.runs import load_run_config, prepare, resume_run, start_run
 from uavflow.runs.checkpoint import load_checkpoint
@@ -99,7 +108,7 @@ def test_a_record_of_the_other_dimension_is_refused(flows):
 def test_what_3d_runs_lack_says_so_in_one_line(flows, tmp_path, monkeypatch, capsys):
     rec3d, rec2d = flows
     run = start_run(prepare(spec(80), flow=rec3d), tmp_path / "runs").run().run_dir
-    cases = [(("eval", run, "--policy", "straight", "-n", "2"), "do not fly it yet"),
+    cases = [(("eval", run, "--policy", "planner", "-n", "2"), "does not fly it yet"),
              (("eval", run, "--flow", rec2d, "-n", "2"), "a 2D vs a 3D record"),
              (("plot", run, "--no-animate", "-n", "2"), "not supported yet")]
     for args, message in cases:
@@ -107,3 +116,32 @@ def test_what_3d_runs_lack_says_so_in_one_line(flows, tmp_path, monkeypatch, cap
         assert code != 0 and message in err and "Traceback" not in err, (args, err)
         assert sum(line.startswith("error:") for line in err.splitlines()) == 1, err
     assert (run / "plots" / "learning_curve.png").is_file()  # what is supported was drawn
+
+
+def test_straight_baseline_flies_3d_to_targets_in_still_air():
+    # No buildings, no flow: the straight line is the whole task, so it must succeed.
+    flow = paper_geometry_flow3d("uniform", u0=0.0, buildings=False)
+    cfg = EnvConfig3D.preset("default", max_steps=200, flow_speed=1.0)
+    env = UrbanFlow3DVectorEnv(8, flow, cfg)
+    result = run_episodes(env, make_baseline("straight", env), 16, seed=4)
+    assert (result.table["outcome"] == "success").all()
+    assert result.trajectories["position"].shape == (16, 201, 3)
+    assert result.trajectories["action"].shape == (16, 200, 3)
+    # the table's start and target are the env's draws, in 3D
+    first = result.trajectories["position"][:, 0]
+    np.testing.assert_array_equal(first, np.stack(
+        [result.table[f"start_{a}"] for a in "xyz"], axis=1))
+    assert np.all(np.abs(result.table["target_z"]) <= 0.5) and result.table["target_z"].std() > 0
+    with pytest.raises(UavflowError, match="planner baseline does not fly the 3D env"):
+        make_baseline("planner", env)
+
+
+def test_straight_baseline_on_a_3d_run(flows, tmp_path, monkeypatch, capsys):
+    rec3d, _ = flows
+    run = start_run(prepare(spec(80), flow=rec3d), tmp_path / "runs").run().run_dir
+    code, out, err = run_cli(monkeypatch, capsys, "eval", run, "--policy", "straight", "-n",
+                             "6", "--envs", "3", "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["pilot"]["name"] == "straight" and doc["episodes"] == 6
+    assert doc["env"] == load_run_config(run / "config.json").eval_env.model_dump(mode="json")

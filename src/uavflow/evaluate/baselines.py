@@ -4,7 +4,8 @@ Both read the true state of the UAV (they are privileged: no sensors, no observa
 normaliser) and neither plans with the flow.
 
 - :class:`StraightPolicy`: turn toward the target and fly at cruise speed; ignores
-  buildings and flow (it tracks its own, air-relative velocity).
+  buildings and flow (it tracks its own, air-relative velocity). It also flies the 3D env
+  (:class:`TrackingController3D`).
 - :class:`PlannerPolicy`: the shortest path on the occupancy grid (Dijkstra with
   ``scipy.sparse.csgraph`` on an 8-connected grid, buildings, ground and domain edges
   inflated by a margin, then shortened by line-of-sight string pulling), followed by pure
@@ -29,6 +30,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from uavflow.envs.core3d import EnvCore3D
 from uavflow.errors import UavflowError
 from uavflow.evaluate.pilots import FlightState, PilotOutput
 from uavflow.flow.dataset import FlowField, shapes_mask
@@ -82,9 +84,29 @@ class TrackingController:
         return np.stack([a, omega_dot], axis=1).astype(np.float32)
 
 
+class TrackingController3D:
+    """Controls ``(a, omega_dot, a_y)`` for the 3D env: :class:`TrackingController` on the
+    horizontal plane (x, z), where the yaw plays the 2D heading, and a proportional loop on
+    the vertical velocity (the UAV thrusts vertically without turning)."""
+
+    def __init__(self, horizontal: TrackingController, vertical_accel_max: float) -> None:
+        self.horizontal = horizontal
+        self.vertical_accel_max = vertical_accel_max
+
+    def __call__(self, state: FlightState, desired_velocity: np.ndarray) -> np.ndarray:
+        flat = replace(state, position=state.position[:, 0::2],
+                       velocity=state.velocity[:, 0::2], target=state.target[:, 0::2])
+        a_w = self.horizontal(flat, desired_velocity[:, 0::2])
+        dvy = desired_velocity[:, 1] - state.velocity[:, 1]
+        a_y = np.clip(self.horizontal.velocity_gain * dvy, -self.vertical_accel_max,
+                      self.vertical_accel_max)
+        return np.concatenate([a_w, a_y[:, None].astype(np.float32)], axis=1)
+
+
 def _towards(position: np.ndarray, aim: np.ndarray, speed: float) -> np.ndarray:
     d = aim - position
-    dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+    norm = np.hypot(d[:, 0], d[:, 1]) if d.shape[1] == 2 else np.linalg.norm(d, axis=1)
+    dist = np.maximum(norm, 1e-9)
     return speed * d / dist[:, None]
 
 
@@ -93,7 +115,8 @@ class StraightPolicy:
 
     name = "straight"
 
-    def __init__(self, controller: TrackingController, speed: float) -> None:
+    def __init__(self, controller: TrackingController | TrackingController3D,
+                 speed: float) -> None:
         self.controller = controller
         self.speed = speed
 
@@ -249,12 +272,18 @@ class PlannerPolicy:
 
 def make_baseline(name: str, env: Any, speed: float | None = None, margin: float = 0.3,
                   resolution: float = 0.05) -> StraightPolicy | PlannerPolicy:
-    """The baseline ``name`` for a :class:`~uavflow.envs.UrbanFlowVectorEnv`; cruise
-    ``speed`` defaults to :data:`CRUISE_FRACTION` of the env's speed cap."""
+    """The baseline ``name`` for a :class:`~uavflow.envs.UrbanFlowVectorEnv` (or, only
+    ``straight``, the 3D one); cruise ``speed`` defaults to :data:`CRUISE_FRACTION` of the
+    env's (horizontal) speed cap."""
     core = env.core
     cfg = env.config
     controller = TrackingController(cfg.accel_max, cfg.angular_accel_max, core.dt)
     speed = CRUISE_FRACTION * core.speed_cap if speed is None else speed
+    if isinstance(core, EnvCore3D):
+        if name != "straight":
+            raise UavflowError(f"the {name} baseline does not fly the 3D env yet (straight "
+                               "does)")
+        return StraightPolicy(TrackingController3D(controller, cfg.vertical_accel_max), speed)
     if name == "straight":
         return StraightPolicy(controller, speed)
     if name == "planner":

@@ -208,9 +208,9 @@ def evaluate_baseline(name: str, flow: str | os.PathLike[str] | FlowField | None
     run = None
     if run_dir is not None:
         run = open_run(run_dir)
-        if run.config.env_kind == "urban3d":
-            raise UavflowError(f"run {run.run_id} flies the 3D env: the baselines (straight, "
-                               "planner, optimal) do not fly it yet")
+        if run.config.env_kind == "urban3d" and name != "straight":
+            raise UavflowError(f"run {run.run_id} flies the 3D env: the {name} baseline does "
+                               "not fly it yet (straight does)")
         field = _flow_for_run(run, flow if not isinstance(flow, FlowField) else None)
         env_config = run.config.eval_env
     else:
@@ -267,8 +267,9 @@ def write_result(result: EvalResult, out_dir: str | os.PathLike[str], name: str 
         np.savez_compressed(tmp, **result.trajectories,
                             outcome=result.table["outcome"].astype("U16"),
                             start_frame=result.table["start_frame"],
-                            target=np.stack([result.table["target_x"],
-                                             result.table["target_y"]], axis=1))
+                            target=np.stack([result.table[k] for k in
+                                             ("target_x", "target_y", "target_z")
+                                             if k in result.table], axis=1))
     doc = {"name": name, **result.meta, "summary": result.summary,
            "files": {k: p.name for k, p in paths.items() if k != "json"},
            "uavflow_version": __version__,

@@ -8,18 +8,21 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from uavflow.envs.kernel import F_OM, F_T, F_TH, F_TX, F_TY, F_VX, F_VY, F_X, F_Y
+from uavflow.envs import kernel as K
+from uavflow.envs import kernel3d as K3
+from uavflow.envs.core3d import EnvCore3D
 
 
 @dataclass(frozen=True)
 class FlightState:
-    """The true state of N UAVs (units of h and h/U_inf), as the evaluator reads it."""
+    """The true state of N UAVs (units of h and h/U_inf), as the evaluator reads it: (x, y)
+    in 2D, (x, y, z) in 3D, where the heading is the yaw in the x-z plane."""
 
-    position: np.ndarray  # (n, 2)
+    position: np.ndarray  # (n, 2) or (n, 3)
     heading: np.ndarray  # (n,)
-    velocity: np.ndarray  # (n, 2), the UAV's own (air-relative) velocity
+    velocity: np.ndarray  # (n, 2) or (n, 3), the UAV's own (air-relative) velocity
     omega: np.ndarray  # (n,)
-    target: np.ndarray  # (n, 2)
+    target: np.ndarray  # (n, 2) or (n, 3)
     time: np.ndarray  # (n,) flow time
 
 
@@ -48,13 +51,18 @@ class Pilot(Protocol):
 
 
 def read_state(env: Any) -> FlightState:
-    """The true state of every sub-env of an :class:`~uavflow.envs.UrbanFlowVectorEnv`
-    (a read-only view, copied from the state array its kernel steps)."""
-    fs = env.core.fs
+    """The true state of every sub-env of a 2D or 3D urban vector env (a read-only view,
+    copied from the state array its kernel steps)."""
+    core = env.core
+    fs = core.fs
+    if isinstance(core, EnvCore3D):
+        heading, omega, vel = fs[:, K3.F_PSI], fs[:, K3.F_OM], [K3.F_VX, K3.F_VY, K3.F_VZ]
+    else:
+        heading, omega, vel = fs[:, K.F_TH], fs[:, K.F_OM], [K.F_VX, K.F_VY]
     return FlightState(
-        position=fs[:, [F_X, F_Y]].copy(), heading=fs[:, F_TH].copy(),
-        velocity=fs[:, [F_VX, F_VY]].copy(), omega=fs[:, F_OM].copy(),
-        target=fs[:, [F_TX, F_TY]].copy(), time=fs[:, F_T].copy())
+        position=fs[:, core.col_pos].copy(), heading=heading.copy(),
+        velocity=fs[:, vel].copy(), omega=omega.copy(),
+        target=fs[:, core.col_target].copy(), time=fs[:, core.col_t].copy())
 
 
 

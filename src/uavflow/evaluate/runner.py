@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from uavflow.agents.rollout import EpisodeTracker, outcome_names
-from uavflow.envs.core import EnvCore
+from uavflow.envs.core import CoreBase
 from uavflow.envs.kernel import OUTCOMES
 from uavflow.evaluate.pilots import LearnedPilot, Pilot, read_state
 from uavflow.evaluate.stats import summarise
@@ -46,30 +46,32 @@ def quotas(episodes: int, num_envs: int) -> np.ndarray:
 def run_episodes(env: Any, pilot: Pilot, episodes: int, seed: int) -> EvalResult:
     """Fly ``episodes`` episodes on the vector ``env`` with ``pilot``; record everything.
 
-    On an urban vector env (one with an :class:`~uavflow.envs.core.EnvCore`) the pilot sees
-    the true state and the trajectories are recorded; on any other NEXT_STEP vector env (the
+    On an urban vector env, 2D or 3D (one with a :class:`~uavflow.envs.core.CoreBase`), the
+    pilot sees the true state and the trajectories are recorded (positions (x, y) or
+    (x, y, z)); on any other NEXT_STEP vector env (the
     Zermelo env, test envs) the pilot gets ``state=None`` and only the per-episode table
     (outcome, return, steps and the env's episode infos) is filled."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
-    urban = isinstance(getattr(env, "core", None), EnvCore)
+    urban = isinstance(getattr(env, "core", None), CoreBase)
     n = env.num_envs
     quota = quotas(episodes, n)
     max_steps = int(env.config.max_steps) if urban else 0  # no trajectories off the urban env
+    axes = "xyz"[:len(env.core.col_pos)] if urban else "xy"
+    n_act = env.single_action_space.shape[0] if urban else 2
     E = episodes
-    pos = np.full((E, max_steps + 1, 2), np.nan)
+    pos = np.full((E, max_steps + 1, len(axes)), np.nan)
     heading = np.full((E, max_steps + 1), np.nan)
     ftime = np.full((E, max_steps + 1), np.nan)
-    action = np.full((E, max_steps, 2), np.nan, dtype=np.float32)
+    action = np.full((E, max_steps, n_act), np.nan, dtype=np.float32)
     reward = np.full((E, max_steps), np.nan, dtype=np.float32)
     dist: tuple[np.ndarray, np.ndarray] | None = None  # the policy's action mean and std
     length = np.zeros(E, dtype=np.int64)
     ret_sum = np.zeros(E)  # the return of an env that reports none in its infos
     col: dict[str, np.ndarray] = {
         "episode": np.arange(E), "sub_env": np.arange(E) % n, "env_episode": np.arange(E) // n,
-        "start_x": np.zeros(E), "start_y": np.zeros(E), "target_x": np.zeros(E),
-        "target_y": np.zeros(E), "start_heading": np.zeros(E),
-        "start_frame": np.zeros(E, dtype=np.int64),
+        **{f"{w}_{a}": np.zeros(E) for w in ("start", "target") for a in axes},
+        "start_heading": np.zeros(E), "start_frame": np.zeros(E, dtype=np.int64),
     }
     end: dict[str, np.ndarray] = {}
     terms: dict[str, np.ndarray] = {}
@@ -91,8 +93,9 @@ def run_episodes(env: Any, pilot: Pilot, episodes: int, seed: int) -> EvalResult
             col["start_frame"][ep[new]] = start_frame[new]
         if new.any() and state is not None:
             e = ep[new]
-            col["start_x"][e], col["start_y"][e] = state.position[new].T
-            col["target_x"][e], col["target_y"][e] = state.target[new].T
+            for j, a in enumerate(axes):
+                col[f"start_{a}"][e] = state.position[new, j]
+                col[f"target_{a}"][e] = state.target[new, j]
             col["start_heading"][e] = state.heading[new]
         e, ti = ep[rec], t[rec]
         if state is not None:
@@ -105,8 +108,8 @@ def run_episodes(env: Any, pilot: Pilot, episodes: int, seed: int) -> EvalResult
             action[e, ti] = out.action[rec]
         if urban and out.mean is not None and out.std is not None:
             if dist is None:
-                dist = (np.full((E, max_steps, 2), np.nan, dtype=np.float32),
-                        np.full((E, max_steps, 2), np.nan, dtype=np.float32))
+                dist = (np.full((E, max_steps, n_act), np.nan, dtype=np.float32),
+                        np.full((E, max_steps, n_act), np.nan, dtype=np.float32))
             dist[0][e, ti], dist[1][e, ti] = out.mean[rec], out.std[rec]
 
         obs, r, term, trunc, info = env.step(out.action)
