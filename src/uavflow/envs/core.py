@@ -83,11 +83,14 @@ class CoreBase(ABC):
     times: np.ndarray
     action_space: spaces.Box
     observation_space: spaces.Box
-    #: Float-state columns: time, return (energy and path follow it), position, target.
+    #: Float-state columns: time, return (energy and path follow it), position, target,
+    #: heading, and the velocity components along (cos, sin) of the heading.
     col_t: int
     col_ret: int
     col_pos: list[int]
     col_target: list[int]
+    col_heading: int
+    col_heading_velocity: tuple[int, int]
 
     def _resolve_scales(self, cfg: EnvConfig | EnvConfig3D, f: FlowField | FlowField3D) -> None:
         """The agent step, the reference flow speed and the (horizontal) speed cap: the
@@ -122,9 +125,6 @@ class CoreBase(ABC):
     def _step_kernel(self, actions: np.ndarray) -> None:
         """One kernel step of every env on the checked actions."""
 
-    @abstractmethod
-    def _override(self, idx: np.ndarray, overrides: Mapping[str, Any]) -> None:
-        """Apply the reset overrides to the envs ``idx``."""
 
     # -- episodes ---------------------------------------------------------------
     def reset(self, mask: np.ndarray, seeds: Sequence[int] | None,
@@ -147,9 +147,25 @@ class CoreBase(ABC):
             self._override(idx, overrides)
             self._reset_kernel(mask, False)
 
-    def _override_frame(self, idx: np.ndarray, overrides: Mapping[str, Any]) -> None:
+    def _override(self, idx: np.ndarray, overrides: Mapping[str, Any]) -> None:
+        """Apply the reset overrides to the envs ``idx``: ``start`` and ``target`` positions
+        (inside the domain), ``heading`` (the initial speed along it) and ``frame``."""
+        m, dim = idx.size, len(self.col_pos)
+        box = np.asarray(self.flow.bounds).reshape(dim, 2)
+        for key, cols in (("start", self.col_pos), ("target", self.col_target)):
+            if key in overrides:
+                pts = np.broadcast_to(np.asarray(overrides[key], float), (m, dim))
+                if np.any((pts < box[:, 0]) | (pts > box[:, 1])):
+                    raise UavflowError("start and target must lie inside the flow domain")
+                self.fs[np.ix_(idx, cols)] = pts
+        if "heading" in overrides:
+            th = np.broadcast_to(np.asarray(overrides["heading"], float), (m,))
+            v0 = self.config.initial_speed
+            (vx, vh), col_h = self.col_heading_velocity, self.col_heading
+            self.fs[idx, col_h] = (th + np.pi) % (2 * np.pi) - np.pi
+            self.fs[idx, vx], self.fs[idx, vh] = v0 * np.cos(th), v0 * np.sin(th)
         if "frame" in overrides:
-            fr = np.broadcast_to(np.asarray(overrides["frame"], np.int64), (idx.size,))
+            fr = np.broadcast_to(np.asarray(overrides["frame"], np.int64), (m,))
             if np.any((fr < 0) | (fr >= self.flow.nt)):
                 raise UavflowError(f"frame must be in [0, {self.flow.nt})")
             self.ist[idx, K.I_FRAME] = fr
@@ -195,6 +211,7 @@ class EnvCore(CoreBase):
 
     col_t, col_ret = K.F_T, K.F_RET
     col_pos, col_target = [K.F_X, K.F_Y], [K.F_TX, K.F_TY]
+    col_heading, col_heading_velocity = K.F_TH, (K.F_VX, K.F_VY)
 
     def __init__(self, num_envs: int, flow: FlowLike, config: EnvConfig | dict | str | None):
         if num_envs < 1:
@@ -264,26 +281,6 @@ class EnvCore(CoreBase):
     def _reset_kernel(self, mask: np.ndarray, draw: bool) -> None:
         K.reset_envs(mask, draw, self.fs, self.ist, self.seeds, self.params, self.times,
                      self.uv, self.grid, self.rects, self.circles, self.obs)
-
-    def _override(self, idx: np.ndarray, overrides: Mapping[str, Any]) -> None:
-        m = idx.size
-        if "start" in overrides:
-            xy = np.broadcast_to(np.asarray(overrides["start"], float), (m, 2))
-            self.fs[idx, K.F_X], self.fs[idx, K.F_Y] = xy[:, 0], xy[:, 1]
-        if "target" in overrides:
-            xy = np.broadcast_to(np.asarray(overrides["target"], float), (m, 2))
-            self.fs[idx, K.F_TX], self.fs[idx, K.F_TY] = xy[:, 0], xy[:, 1]
-        if "heading" in overrides:
-            th = np.broadcast_to(np.asarray(overrides["heading"], float), (m,))
-            v0 = self.config.initial_speed
-            self.fs[idx, K.F_TH] = (th + np.pi) % (2 * np.pi) - np.pi
-            self.fs[idx, K.F_VX], self.fs[idx, K.F_VY] = v0 * np.cos(th), v0 * np.sin(th)
-        self._override_frame(idx, overrides)
-        xmin, xmax, ymin, ymax = self.flow.bounds
-        for col in ((K.F_X, K.F_Y), (K.F_TX, K.F_TY)):
-            x, y = self.fs[idx, col[0]], self.fs[idx, col[1]]
-            if np.any((x < xmin) | (x > xmax) | (y < ymin) | (y > ymax)):
-                raise UavflowError("start and target must lie inside the flow domain")
 
     def _step_kernel(self, a: np.ndarray) -> None:
         K.step_envs(a, self.fs, self.ist, self.seeds, self.params, self.rparams, self.times,

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping
-from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -22,7 +20,7 @@ from uavflow.envs.core import CoreBase, start_frame_range
 from uavflow.envs.dynamics3d import flow_arrays3d
 from uavflow.envs.reward import reward_params
 from uavflow.envs.sensors3d import N_RAYS3D, ray_table
-from uavflow.errors import ConfigError, UavflowError
+from uavflow.errors import ConfigError
 from uavflow.flow.dataset import FlowField3D, open_flow3d
 
 FlowLike3D = FlowField3D | str | os.PathLike[str] | None
@@ -49,6 +47,7 @@ class EnvCore3D(CoreBase):
 
     col_t, col_ret = K3.F_T, K3.F_RET
     col_pos, col_target = [K3.F_X, K3.F_Y, K3.F_Z], [K3.F_TX, K3.F_TY, K3.F_TZ]
+    col_heading, col_heading_velocity = K3.F_PSI, (K3.F_VX, K3.F_VZ)  # yaw in the x-z plane
 
     def __init__(self, num_envs: int, flow: FlowLike3D,
                  config: EnvConfig3D | dict | str | None):
@@ -130,23 +129,6 @@ class EnvCore3D(CoreBase):
 
     def _reset_kernel(self, mask: np.ndarray, draw: bool) -> None:
         K3.reset_envs3d(mask, draw, self.fs, self.ist, self.seeds, *self._kernel_args())
-
-    def _override(self, idx: np.ndarray, overrides: Mapping[str, Any]) -> None:
-        m = idx.size
-        for key, cols in (("start", [K3.F_X, K3.F_Y, K3.F_Z]),
-                          ("target", [K3.F_TX, K3.F_TY, K3.F_TZ])):
-            if key in overrides:
-                xyz = np.broadcast_to(np.asarray(overrides[key], float), (m, 3))
-                b = np.asarray(self.flow.bounds).reshape(3, 2)
-                if np.any((xyz < b[:, 0]) | (xyz > b[:, 1])):
-                    raise UavflowError("start and target must lie inside the flow domain")
-                self.fs[np.ix_(idx, cols)] = xyz
-        if "heading" in overrides:
-            psi = np.broadcast_to(np.asarray(overrides["heading"], float), (m,))
-            v0 = self.config.initial_speed
-            self.fs[idx, K3.F_PSI] = (psi + np.pi) % (2 * np.pi) - np.pi
-            self.fs[idx, K3.F_VX], self.fs[idx, K3.F_VZ] = v0 * np.cos(psi), v0 * np.sin(psi)
-        self._override_frame(idx, overrides)
 
     def _step_kernel(self, a: np.ndarray) -> None:
         K3.step_envs3d(a, self.fs, self.ist, self.seeds, self.params, self.rparams, self.times,

@@ -9,7 +9,7 @@ the built-in DNS stand-in; :func:`paper_geometry_flow3d` does the same for the 3
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import xarray as xr
@@ -77,22 +77,10 @@ PAPER_BOXES6 = np.array([[-0.25, 0.25, 0.0, 1.0, -0.5, 0.5], [1.25, 1.75, 0.0, 0
 PAPER_DOMAIN3D = (-2.0, 4.0, 0.0, 3.0, -2.0, 2.0)
 
 
-def paper_geometry_flow3d(
-    kind: Literal["waves", "uniform"] = "waves",
-    *,
-    frames: int = 12,
-    dt: float = 0.0875,
-    spacing: float = 0.25,
-    u0: float = 1.0,
-    v0: float = 0.0,
-    w0: float = 0.0,
-    amplitude: float = 0.4,
-    buildings: bool = True,
-) -> FlowField3D:
-    """:func:`paper_geometry_dataset3d` opened as a :class:`FlowField3D`."""
-    return FlowField3D.from_dataset(paper_geometry_dataset3d(
-        kind, frames=frames, dt=dt, spacing=spacing, u0=u0, v0=v0, w0=w0,
-        amplitude=amplitude, buildings=buildings))
+def paper_geometry_flow3d(kind: Literal["waves", "uniform"] = "waves", **options: Any
+                          ) -> FlowField3D:
+    """:func:`paper_geometry_dataset3d` (same arguments) opened as a :class:`FlowField3D`."""
+    return FlowField3D.from_dataset(paper_geometry_dataset3d(kind, **options))
 
 
 def paper_geometry_dataset3d(
