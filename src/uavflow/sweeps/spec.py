@@ -54,6 +54,17 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+def check_training_keys(training: dict[str, Any]) -> dict[str, Any]:
+    """A spec's ``training`` section: only :data:`TRAINING_KEYS`; the steps and threads come
+    from the spec's own fields."""
+    for key in training:
+        if f"training.{key}" in RESERVED:
+            raise ValueError(f"training.{key} is set by {RESERVED[f'training.{key}']}")
+        if key not in TRAINING_KEYS:
+            raise ValueError(f"unknown training key {key!r}; known: {', '.join(TRAINING_KEYS)}")
+    return training
+
+
 class FlowEntry(_Model):
     """A training record and its evaluation (held-out) record; ``eval`` defaults to
     ``train``, as with ``uavflow train --flow``."""
@@ -120,13 +131,7 @@ class SweepSpec(_Model):
     @field_validator("training")
     @classmethod
     def _training_keys(cls, training: dict[str, Any]) -> dict[str, Any]:
-        for key in training:
-            if f"training.{key}" in RESERVED:
-                raise ValueError(f"training.{key} is set by {RESERVED[f'training.{key}']}")
-            if key not in TRAINING_KEYS:
-                raise ValueError(f"unknown training key {key!r}; known: "
-                                 f"{', '.join(TRAINING_KEYS)}")
-        return training
+        return check_training_keys(training)
 
     @model_validator(mode="after")
     def _per_algo(self) -> SweepSpec:

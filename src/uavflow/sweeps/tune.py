@@ -46,12 +46,12 @@ from uavflow.io import atomic_write_json, atomic_write_text
 from uavflow.sweeps.spec import (
     ALGOS,
     RESERVED,
-    TRAINING_KEYS,
     FlowEntry,
     Resources,
     Trial,
     _check_key,
     _Model,
+    check_training_keys,
     open_flows,
     prepare_trial,
     read_spec_file,
@@ -130,11 +130,7 @@ class TuneSpec(_Model):
     @field_validator("training")
     @classmethod
     def _training(cls, training: dict[str, Any]) -> dict[str, Any]:
-        for key in training:
-            if key not in TRAINING_KEYS:
-                raise ValueError(f"unknown training key {key!r}; known: "
-                                 f"{', '.join(TRAINING_KEYS)}")
-        return training
+        return check_training_keys(training)
 
     @model_validator(mode="after")
     def _keys(self) -> TuneSpec:
