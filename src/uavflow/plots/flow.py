@@ -57,6 +57,22 @@ def colour_limits(flow: FlowField, component: str, frames: np.ndarray) -> tuple[
     return lo, hi if hi > lo else lo + 1.0
 
 
+def draw_obstacles(ax: Any, flow: FlowField) -> None:
+    """The record's buildings on ``ax``, and its axes set to the domain (equal aspect)."""
+    xmin, xmax, ymin, ymax = flow.bounds
+    for x0, x1, y0, y1 in flow.obstacles:
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=True, facecolor=BUILDING_COLOUR,
+                               edgecolor=OBSTACLE_COLOUR, linewidth=1.8, zorder=3))
+    for xc, yc, r in flow.circles:
+        ax.add_patch(Circle((xc, yc), r, facecolor=BUILDING_COLOUR, edgecolor=OBSTACLE_COLOUR,
+                            linewidth=1.8, zorder=3))
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x / h")
+    ax.set_ylabel("y / h")
+
+
 def draw_flow(
     ax: Any,
     flow: FlowField,
@@ -74,17 +90,7 @@ def draw_flow(
     hx, hy = flow.dx / 2, flow.dy / 2
     im = ax.imshow(data, origin="lower", extent=(xmin - hx, xmax + hx, ymin - hy, ymax + hy),
                    cmap=FLOW_CMAP, vmin=lo, vmax=hi, interpolation="bilinear")
-    for x0, x1, y0, y1 in flow.obstacles:
-        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=True, facecolor=BUILDING_COLOUR,
-                               edgecolor=OBSTACLE_COLOUR, linewidth=1.8, zorder=3))
-    for xc, yc, r in flow.circles:
-        ax.add_patch(Circle((xc, yc), r, facecolor=BUILDING_COLOUR, edgecolor=OBSTACLE_COLOUR,
-                            linewidth=1.8, zorder=3))
-    ax.set_xlim(xmin, xmax)
-    ax.set_ylim(ymin, ymax)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x / h")
-    ax.set_ylabel("y / h")
+    draw_obstacles(ax, flow)
     if colorbar:
         label = {"u": "u / U∞", "v": "v / U∞", "speed": "|u| / U∞",
                  "vorticity": "ω h / U∞"}[component]
