@@ -556,6 +556,64 @@ def test_report_pools_the_selected_checkpoints_beside_the_baselines(tiny_sweep):
     assert json.loads((plan.sweep_dir / "report" / "report.json").read_text()) == doc
 
 
+def _part_of(sweep_dir: Path, dest: Path, name: str, trials: list[str],
+             lr: float | None = None) -> Path:
+    """A copy of a sweep that holds only ``trials``, renamed (its training changed to
+    ``lr`` when given), as a sweep split into parts, or a second experiment, would be."""
+    import shutil
+
+    doc = json.loads((sweep_dir / "sweep.json").read_text())
+    doc["name"], doc["spec"]["name"] = name, name
+    doc["trials"] = [t for t in doc["trials"] if t["id"] in trials]
+    folder = dest / name
+    folder.mkdir(parents=True)
+    for t in doc["trials"]:
+        shutil.copytree(sweep_dir / t["id"], folder / t["id"])
+        if lr is not None:
+            t["config"]["agent"]["lr"] = lr
+    (folder / "sweep.json").write_text(json.dumps(doc))
+    return folder
+
+
+def test_report_over_several_sweeps_pools_a_split_sweep(tiny_sweep, tmp_path):
+    plan = tiny_sweep["plan"]
+    assert tiny_sweep["run"].returncode == 0
+    a = _part_of(plan.sweep_dir, tmp_path / "sw", "part_a", ["ppo-s0"])
+    b = _part_of(plan.sweep_dir, tmp_path / "sw", "part_b", ["ppo-s1"])
+    _part_of(plan.sweep_dir, tmp_path / "sw", "other", ["ppo-s0"], lr=1e-5)
+    r = uavflow("sweep", "report", "part_a", "part_b", "--sweeps-dir", tmp_path / "sw",
+                timeout=60)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--out" in r.stderr
+    assert not (a / "report").exists()
+    out = tmp_path / "table"
+    r = uavflow("sweep", "report", a, "part_b", "other", "--sweeps-dir", tmp_path / "sw",
+                "--out", out, "--title", "Two experiments", "-n", 40, "--select-episodes", 16,
+                "-k", 2, "--json", timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = json.loads(r.stdout)
+    assert doc["sweeps"] == ["part_a", "part_b", "other"]
+    split, changed = doc["cells"]  # trials that differ only in the seed share a cell
+    assert split["label"] == "PPO [part_a + part_b]" and split["seeds"] == [0, 1]
+    assert split["trials"] == ["part_a/ppo-s0", "part_b/ppo-s1"]
+    assert changed["label"] == "PPO [other]" and changed["seeds"] == [0]
+    assert split["success"]["n"] == 80 and b.is_dir()
+    for run in split["runs"]:
+        assert 0 <= run["validation_success"] <= 1
+        metrics = (Path(run["run"]) / "metrics.csv").read_text().splitlines()
+        col = metrics[0].split(",").index("eval_success_rate")
+        evals = [r.split(",")[col] for r in metrics[1:] if r.split(",")[col]]
+        assert (run["late_drop"] is None) == (len(evals) < 5)  # a 5-evaluation average
+    (fail, fail_other) = doc["failures"]
+    assert fail["episodes"] == 80
+    assert fail["failures"] == 80 - split["success"]["k"]
+    assert sum(fail["outcomes"].values()) == fail["failures"]
+    md = (out / "report.md").read_text()
+    assert md.startswith("# Two experiments\n")
+    assert "## Selection and late-training drop" in md and "## Where the failures are" in md
+    assert "| PPO [part_a + part_b] | 2 |" in md
+    assert (out / "failures.png").stat().st_size > 5000
+
+
 def test_report_of_something_that_is_not_a_sweep(tmp_path):
     r = uavflow("sweep", "report", tmp_path, "--sweeps-dir", tmp_path, timeout=120)
     assert r.returncode == 2

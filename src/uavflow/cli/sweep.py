@@ -13,6 +13,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from uavflow.cli._app import app, console, err_console, print_json, say
+from uavflow.errors import UavflowError
 
 sweep_app = typer.Typer(
     help="Run a grid of training runs on Ray Tune (embedded, or a cluster) and tabulate it.",
@@ -174,25 +175,33 @@ def run_cmd(
 
 @sweep_app.command("report")
 def report_cmd(
-    sweep: Path = typer.Argument(..., help="A sweep directory, or a sweep name under "
-                                           "--sweeps-dir."),
+    sweeps: list[Path] = typer.Argument(..., help="Sweep directories, or sweep names under "
+                                                  "--sweeps-dir; several make one table."),
     sweeps_dir: Path = typer.Option(Path("sweeps"), "--sweeps-dir",
                                     help="Where to look for a sweep given by name."),
+    out: Path | None = typer.Option(None, "--out", "-o",
+                                    help="Where the report goes (default: the sweep's "
+                                         "report/; required for several sweeps)."),
+    title: str | None = typer.Option(None, "--title", help="The report's heading."),
     episodes: int = typer.Option(1000, "--episodes", "-n", min=1,
                                  help="Test episodes (held-out record, seed 0)."),
     select_episodes: int = typer.Option(500, "--select-episodes", min=1,
                                         help="Validation episodes per candidate checkpoint."),
     candidates: int = typer.Option(16, "--candidates", "-k", min=1,
                                    help="Checkpoints re-flown on validation episodes."),
-    figure: bool = typer.Option(True, "--figure/--no-figure", help="Write curves.png."),
+    figure: bool = typer.Option(True, "--figure/--no-figure",
+                                help="Write curves.png and failures.png."),
     json_out: bool = typer.Option(False, "--json", help="Print the report as JSON."),
 ) -> None:
-    """Tabulate a sweep: pooled SR/CR per cell, beside the baselines.
+    """Tabulate sweeps: pooled SR/CR per cell, beside the baselines.
 
     Per (algo, overrides) cell: the pooled SR/CR with Wilson intervals and the per-seed values
     of the checkpoint chosen on validation episodes, tested on disjoint held-out episodes
-    beside the straight and planner baselines. Writes report/report.md, report/report.json
-    and report/curves.png in the sweep folder.
+    beside the straight and planner baselines; Welch comparisons between cells; the selected
+    checkpoints' validation SR and late-training drop; where the failures are. Writes
+    report.md, report.json, curves.png and failures.png (in the sweep's report/ folder, or
+    --out). Several sweeps make one table, their cells in the order given: trials that differ
+    only in the seed pool into one cell, so a sweep split into parts reads as one.
     """
     import torch
 
@@ -201,10 +210,13 @@ def report_cmd(
     # One thread, as training: the networks are tiny and a shared machine makes more cost
     # several times as much (benchmarks/results/train.md).
     torch.set_num_threads(1)
-    folder = find_sweep(sweep, sweeps_dir)
+    folders = [find_sweep(s, sweeps_dir) for s in sweeps]
+    if len(folders) > 1 and out is None:
+        raise UavflowError("several sweeps make one table: say where it goes with --out DIR")
     progress = None if json_out else (lambda text: say(err_console, text))
-    report = sweep_report(folder, episodes=episodes, select_episodes=select_episodes,
-                          candidates=candidates, figure=figure, progress=progress)
+    report = sweep_report(folders, episodes=episodes, select_episodes=select_episodes,
+                          candidates=candidates, figure=figure, progress=progress,
+                          out_dir=out, title=title)
     if json_out:
         print_json(report.document)
         return

@@ -68,7 +68,9 @@ def held_out_test(run_dir: Path, checkpoint: str, plan: EvalPlan) -> dict[str, A
         result = evaluate_run(run_dir, checkpoint, episodes=plan.episodes, seed=plan.seed,
                               num_envs=plan.num_envs)
         write_result(result, run_dir / "eval", name)
-    return load_result(path)
+    doc = load_result(path)
+    doc["path"] = str(path)
+    return doc
 
 
 def ensure_selected(run_dir: Path, plan: EvalPlan, progress: Progress | None = None) -> bool:
@@ -100,8 +102,42 @@ def _commit(run_dir: Path) -> str:
     return commit[:7] + ("+dirty" if commit.endswith("+dirty") else "")
 
 
+#: The late-training drop compares moving averages of this many training-time evaluations.
+DROP_WINDOW = 5
+
+
+def late_drop(eval_success: list[float], window: int = DROP_WINDOW) -> float | None:
+    """The best moving average of ``window`` training-time evaluation SRs minus the last one
+    (the plan's measure of a late decline); None with fewer than ``window`` evaluations."""
+    if len(eval_success) < window:
+        return None
+    c = [0.0]
+    for v in eval_success:
+        c.append(c[-1] + v)
+    means = [(c[i + window] - c[i]) / window for i in range(len(eval_success) - window + 1)]
+    return max(means) - means[-1]
+
+
+def _eval_success(run_dir: Path) -> list[float]:
+    import csv
+
+    with open(run_dir / "metrics.csv", newline="") as fh:
+        return [float(r["eval_success_rate"]) for r in csv.DictReader(fh)
+                if r.get("eval_success_rate")]
+
+
+def _validation(run_dir: Path) -> float | None:
+    """The validation SR of the selected checkpoint (``checkpoints/selected.json``)."""
+    doc = json.loads((run_dir / "checkpoints" / "selected.json").read_text())
+    for c in doc.get("candidates", []):
+        if c["checkpoint"] == doc["selected"]:
+            return float(c["success"])
+    return None
+
+
 def run_row(run_dir: Path, plan: EvalPlan, progress: Progress | None = None) -> dict[str, Any]:
-    """A run's line of the table: its tests (``selected`` once finished, and ``best``)."""
+    """A run's line of the table: its tests (``selected`` once finished, and ``best``), the
+    selected checkpoint's validation SR and the late-training drop."""
     import csv
 
     config = json.loads((run_dir / "config.json").read_text())
@@ -117,7 +153,9 @@ def run_row(run_dir: Path, plan: EvalPlan, progress: Progress | None = None) -> 
         tests["selected"]["chosen"] = json.loads(
             (run_dir / "checkpoints" / "selected.json").read_text())["selected"]
     head = tests.get("selected", tests["best"])
-    return {"run": run_dir, "algo": config["algo"], "seed": config["seed"], "steps": steps,
+    return {"validation": _validation(run_dir) if "selected" in tests else None,
+            "late_drop": late_drop(_eval_success(run_dir)), "test_path": head["path"],
+            "run": run_dir, "algo": config["algo"], "seed": config["seed"], "steps": steps,
             "total_steps": config["training"]["total_steps"], "partial": partial,
             "train_s": sum(float(r["seconds"]) for r in timing),
             "checkpoint": head["pilot"]["checkpoint"], "flow": head["flow"]["sha256"],
@@ -350,6 +388,75 @@ def comparisons_table(rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _mean_and_seeds(values: list[float | None]) -> str:
+    got = [v for v in values if v is not None]
+    if not got:
+        return "-"
+    return (f"{100 * sum(got) / len(got):.1f} ("
+            + " / ".join("-" if v is None else f"{100 * v:.1f}" for v in values) + ")")
+
+
+def stability_table(cells: list[Cell]) -> list[str]:
+    """Per cell: the selected checkpoint's validation SR and the late-training drop (the
+    measures of the plan's rule for PPO+LSTM's decline), mean and per seed."""
+    lines = ["| agent | seeds | validation SR % of the selected checkpoint, mean (per seed) "
+             f"| late drop, points: best minus last {DROP_WINDOW}-evaluation moving average of "
+             "the training-time SR, mean (per seed) |", "|---|---:|---|---|"]
+    for cell in cells:
+        rows = sorted(cell.rows, key=lambda r: r["seed"])
+        if rows:
+            lines.append(f"| {cell.label} | {len(rows)} "
+                         f"| {_mean_and_seeds([r['validation'] for r in rows])} "
+                         f"| {_mean_and_seeds([r['late_drop'] for r in rows])} |")
+    return lines
+
+
+def failure_analyses(cells: list[Cell]) -> list[tuple[Cell, dict[str, Any], dict[str, Any]]]:
+    """Per cell with runs, its seeds' test trajectories pooled and their failure analysis
+    (:mod:`uavflow.evaluate.failures`); 2D urban runs only."""
+    import numpy as np
+
+    from uavflow.evaluate import load_trajectories
+    from uavflow.evaluate.failures import failure_analysis, pool_trajectories
+
+    out = []
+    for cell in cells:
+        trajs = [load_trajectories(r["test_path"]) for r in cell.rows]
+        if not trajs or any(np.asarray(t["position"]).shape[-1] != 2 for t in trajs):
+            continue
+        first = json.loads((cell.rows[0]["run"] / "config.json").read_text())
+        pooled_traj = pool_trajectories(trajs)
+        out.append((cell, pooled_traj, failure_analysis(
+            pooled_traj, _eval_flow(cell.rows[0]["run"]), first["eval_env"]["target_radius"])))
+    return out
+
+
+def _eval_flow(run_dir: Path) -> Any:
+    from uavflow.evaluate.evaluation import _flow_for_run, open_run
+
+    return _flow_for_run(open_run(run_dir), None)
+
+
+def failures_section(analyses: list[tuple[Cell, dict[str, Any], dict[str, Any]]],
+                     figure: Path | None) -> list[str]:
+    from uavflow.evaluate.failures import FAILURE_HEADER, failure_row
+
+    if not analyses:
+        return []
+    lines = ["## Where the failures are", "",
+             "Each cell's test episodes pooled over seeds (the tested checkpoint of each run). "
+             "Out of bounds is split by the domain edge the UAV left by (ground = below the "
+             "floor), crashes by the building hit (numbered by x), timeouts by the distance "
+             "left to the target's edge (h) at the end; the worst bin is the part of the "
+             "target area (4 x 2 bins over the targets' extent) with the highest failure "
+             "rate.", "", FAILURE_HEADER,
+             *(failure_row(cell.label, a) for cell, _, a in analyses)]
+    if figure is not None:
+        lines += ["", f"Failed paths and failure rate by target position: "
+                      f"![failures]({figure.name})"]
+    return [*lines, ""]
+
+
 def method_text(plan: EvalPlan, what: str) -> str:
     return (
         f"Test: {plan.episodes} episodes on {what}, eval seed {plan.seed}, {plan.num_envs} "
@@ -363,7 +470,8 @@ def method_text(plan: EvalPlan, what: str) -> str:
 
 
 def markdown(title: str, plan: EvalPlan, cells: list[Cell], baselines: list[dict[str, Any]],
-             figure: Path | None, commands: list[str], what: str) -> str:
+             figure: Path | None, commands: list[str], what: str,
+             failures: list[str] | None = None) -> str:
     """The whole report as markdown (the layout of ``benchmarks/results/paper_table.md``)."""
     rows = [r for c in cells for r in c.rows]
     lines = [
@@ -386,7 +494,11 @@ def markdown(title: str, plan: EvalPlan, cells: list[Cell], baselines: list[dict
             f"point = higher, below -{100 * RESOLVED:.0f} = lower, inside "
             f"±{100 * EQUIVALENT:.0f} = no difference that matters, else unresolved.", "",
             *compared, ""]
-    lines += ["## Runs", "", *runs_table(cells)]
+    if any(r["validation"] is not None or r["late_drop"] is not None for r in rows):
+        lines += ["## Selection and late-training drop", "",
+                  "Validation episodes only (never the test): what the plan's rule 3 judges "
+                  "a fix of a late decline by.", "", *stability_table(cells), ""]
+    lines += [*(failures or []), "## Runs", "", *runs_table(cells)]
     if len({r["flow"] for r in rows}) > 1:
         lines += ["", "**Warning:** the runs were evaluated on different flow records."]
     if figure is not None:
@@ -423,7 +535,8 @@ def _json_rate(r: dict[str, Any]) -> dict[str, Any]:
 def row_json(r: dict[str, Any]) -> dict[str, Any]:
     return {"run": str(r["run"]), "seed": r["seed"], "steps": r["steps"],
             "partial": r["partial"], "train_s": r["train_s"], "commit": r["commit"],
-            "checkpoint": r["checkpoint"], "success": _json_rate(r["success"]),
+            "checkpoint": r["checkpoint"], "validation_success": r["validation"],
+            "late_drop": r["late_drop"], "success": _json_rate(r["success"]),
             "crash": _json_rate(r["crash"]), "return": r["return"],
             "tests": {name: {"checkpoint": d["pilot"]["checkpoint"],
                              "chosen": d.get("chosen"),
@@ -487,55 +600,114 @@ def _cell_label(algo: str, overrides: dict[str, Any], flow: str, many_flows: boo
     return LABELS.get(algo, algo) + (f" ({', '.join(parts)})" if parts else "")
 
 
-def sweep_report(sweep_dir: str | Path, episodes: int = TEST_EPISODES,
+def _trial_cells(docs: list[dict[str, Any]], folders: list[Path]
+                 ) -> tuple[list[Cell], list[tuple[Cell, Path]]]:
+    """The cells of one or several sweeps, in order, and every trial's (cell, run folder).
+
+    In one sweep a cell is an (algo, grid overrides, flow). Across several, trials whose
+    training differs only in the seed share a cell (a sweep split by seeds, say), and a cell
+    is labelled with its sweeps' names; its overrides then include each sweep's fixed ones, so
+    comparisons see how the sweeps differ."""
+    many = len(docs) > 1
+    many_flows = len({f["name"] for d in docs for f in d["flows"]}) > 1
+    cells: dict[str, Cell] = {}
+    names: dict[str, list[str]] = {}
+    trials: list[tuple[Cell, Path]] = []
+    for doc, folder in zip(docs, folders, strict=True):
+        spec = doc["spec"]
+        for t in doc["trials"]:
+            overrides = t["overrides"]
+            if many:
+                overrides = {**spec.get("overrides", {}),
+                             **spec.get("algo_overrides", {}).get(t["algo"], {}), **overrides}
+                config = {k: v for k, v in t["config"].items() if k != "seed"}
+                for part in ("flow", "eval_flow"):
+                    config[part] = config[part]["sha256"]
+                key = json.dumps([t["algo"], t["flow"], config], sort_keys=True)
+            else:
+                key = json.dumps([t["algo"], overrides, t["flow"]], sort_keys=True)
+            cell = cells.setdefault(key, Cell(_cell_label(t["algo"], t["overrides"], t["flow"],
+                                                          many_flows), t["algo"], [],
+                                              overrides, t["flow"]))
+            if doc["name"] not in names.setdefault(key, []):
+                names[key].append(doc["name"])
+            cell.trials.append(t["id"] if not many else f"{doc['name']}/{t['id']}")
+            trials.append((cell, folder / t["id"]))
+    if many:
+        for key, cell in cells.items():
+            cell.label += f" [{' + '.join(names[key])}]"
+    return list(cells.values()), trials
+
+
+def sweep_report(sweep_dir: str | Path | list[str | Path], episodes: int = TEST_EPISODES,
                  select_episodes: int = SELECT_EPISODES, candidates: int = SELECT_CANDIDATES,
-                 figure: bool = True, progress: Progress | None = None) -> SweepReport:
-    """Select, test and tabulate every trained trial of a sweep; write
-    ``report/report.md``, ``report/report.json`` and ``report/curves.png``."""
+                 figure: bool = True, progress: Progress | None = None,
+                 out_dir: str | Path | None = None, title: str | None = None) -> SweepReport:
+    """Select, test and tabulate every trained trial of one sweep, or of several as one table
+    (their cells in the order given); write ``report.md``, ``report.json``, ``curves.png``
+    and ``failures.png`` into ``out_dir`` (default: the sweep's ``report/``; required for
+    several sweeps)."""
     from uavflow.sweeps.spec import read_sweep_file
 
-    folder = Path(sweep_dir)
-    doc = read_sweep_file(folder)
-    if doc is None:
-        raise UavflowError(f"{folder} is not a sweep (no sweep.json)")
+    folders = [Path(sweep_dir)] if isinstance(sweep_dir, str | Path) else [
+        Path(f) for f in sweep_dir]
+    if not folders:
+        raise UavflowError("no sweep to report on")
+    if len(folders) > 1 and out_dir is None:
+        raise UavflowError("a report over several sweeps needs an output folder (--out)")
+    docs = []
+    for folder in folders:
+        doc = read_sweep_file(folder)
+        if doc is None:
+            raise UavflowError(f"{folder} is not a sweep (no sweep.json)")
+        docs.append(doc)
+    if len({d["name"] for d in docs}) < len(docs):
+        raise UavflowError("the same sweep is named twice")
     plan = EvalPlan(episodes=episodes, candidates=candidates, select_episodes=select_episodes)
-    out = folder / "report"
-    many_flows = len(doc["flows"]) > 1
-    cells: dict[tuple[str, str, str], Cell] = {}
+    out = Path(out_dir) if out_dir is not None else folders[0] / "report"
+    cells, trials = _trial_cells(docs, folders)
     runs: list[Path] = []
-    for t in doc["trials"]:
-        key = (t["algo"], json.dumps(t["overrides"], sort_keys=True), t["flow"])
-        cell = cells.setdefault(key, Cell(_cell_label(t["algo"], t["overrides"], t["flow"],
-                                                      many_flows), t["algo"], [],
-                                          t["overrides"], t["flow"]))
-        cell.trials.append(t["id"])
-        run_dir = folder / t["id"]
+    for cell, run_dir in trials:
         if trained(run_dir):
             cell.rows.append(run_row(run_dir, plan, progress))
             runs.append(run_dir)
+    names = " + ".join(d["name"] for d in docs)
     if not runs:
-        raise UavflowError(f"sweep {doc['name']} has no trained trial yet; run uavflow sweep "
-                           f"run first")
+        raise UavflowError(f"sweep {names} has no trained trial yet; run uavflow sweep run "
+                           f"first")
     baselines = baseline_results(runs, out / "baselines", plan, progress)
     fig = curves(runs, out / "compare", out / "curves.png", plan) if figure else None
+    _say(progress, "analysing the failures")
+    analyses = failure_analyses(cells)
+    fail_fig = None
+    if figure and analyses:
+        from uavflow.plots.failures import render_failures
+
+        fail_fig = render_failures(_eval_flow(analyses[0][0].rows[0]["run"]),
+                                   [(c.label, t, a) for c, t, a in analyses],
+                                   out / "failures.png")
     commands = commands_of(runs, [" ".join(["uavflow", *sys.argv[1:]])])
     what = "each run's held-out (evaluation) flow record"
-    text = markdown(f"Sweep {doc['name']}", plan, list(cells.values()), baselines, fig,
-                    commands, what)
+    text = markdown(title or f"Sweep {names}", plan, cells, baselines, fig, commands, what,
+                    failures_section(analyses, fail_fig))
     document = {
-        "sweep": doc["name"], "sweep_dir": str(folder),
+        "sweep": names, "sweeps": [d["name"] for d in docs],
+        "sweep_dir": str(folders[0]) if len(folders) == 1 else [str(f) for f in folders],
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "commit": git_commit(),
         "test": {"episodes": plan.episodes, "seed": plan.seed, "num_envs": plan.num_envs},
         "selection": {"candidates": plan.candidates, "episodes": plan.select_episodes,
                       "seed": 2_000_003},
-        **cells_json(list(cells.values()), baselines),
-        "comparisons": comparisons(list(cells.values())),
+        **cells_json(cells, baselines),
+        "comparisons": comparisons(cells),
+        "failures": [{"label": c.label, **a} for c, _, a in analyses],
         "files": {"markdown": str(out / "report.md"), "json": str(out / "report.json"),
-                  "figure": str(fig) if fig else None},
+                  "figure": str(fig) if fig else None,
+                  "failures": str(fail_fig) if fail_fig else None},
     }
     atomic_write_text(out / "report.md", text)
     atomic_write_json(out / "report.json", document)
-    table = "\n".join(main_table(list(cells.values()), baselines))
-    files = [out / "report.md", out / "report.json", *([fig] if fig else [])]
+    table = "\n".join(main_table(cells, baselines))
+    files = [out / "report.md", out / "report.json", *([fig] if fig else []),
+             *([fail_fig] if fail_fig else [])]
     return SweepReport(document, text, table, files)
