@@ -639,8 +639,13 @@ def test_the_example_specs_are_valid(flow):
     assert len(ablation) == 20
     assert {(t.algo, t.overrides["env.sensors.motion"]) for t in ablation} == {
         (a, m) for a in ("ppo-lstm", "ppo") for m in (False, True)}
-    tuned = expand_trials(load_spec(root / "paper_task_tuned.yaml"), ["builtin"])
-    assert len(tuned) == 15
+    # B in parts that each fit a session: 3 agents x 5 seeds together, each seed once
+    tuned = [t for part in ("ppo_lstm", "ppo", "td3_a", "td3_b") for t in expand_trials(
+        load_spec(root / f"paper_task_tuned_{part}.yaml"), ["builtin"])]
+    assert sorted((t.algo, t.seed) for t in tuned) == sorted(
+        (a, s) for a in ("ppo-lstm", "ppo", "td3") for s in range(5))
+    assert {t.algo: t.run_spec["training"]["total_steps"] for t in tuned} == {
+        "ppo-lstm": 30_000_000, "ppo": 30_000_000, "td3": 2_000_000}
     authors = expand_trials(load_spec(root / "paper_task_authors.yaml"), ["builtin"])
     assert len(authors) == 9 and all(t.run_spec["preset"] == "authors" for t in authors)
     decline = expand_trials(load_spec(root / "lstm_decline.yaml"), ["builtin"])

@@ -1,0 +1,21 @@
+# Our tuned (`default`) agents on the paper's task (the `paper` env preset: 12 observations,
+# no velocity, no flow), issue 13 experiment B (benchmarks/results/paper_claim_plan.md), in
+# parts that each finish inside one session of 2 cores: this part is PPO, 5 seeds x 30M env
+# steps (about 17 min per trial, two at a time). The parts read as one table:
+#   uavflow sweep run examples/sweeps/paper_task_tuned_ppo.yaml
+#   uavflow sweep report paper_task_tuned_ppo_lstm paper_task_tuned_ppo \
+#       paper_task_tuned_td3_a paper_task_tuned_td3_b --out report_tuned
+name: paper_task_tuned_ppo
+algos: [ppo]
+seeds: [0, 1, 2, 3, 4]
+overrides:
+  env.preset: paper
+flows: [builtin]
+steps: 30000000
+training:
+  eval_every: 5
+  eval_episodes: 100
+  checkpoint_every: 10
+resources:
+  cpus: 1
+  torch_threads: 1

@@ -1,0 +1,21 @@
+# Our tuned (`default`) agents on the paper's task (the `paper` env preset: 12 observations,
+# no velocity, no flow), issue 13 experiment B (benchmarks/results/paper_claim_plan.md), in
+# parts that each finish inside one session of 2 cores: this part is TD3 at 2M env steps,
+# seeds 0-2 (about 2 h: two at a time, then one). The parts read as one table:
+#   uavflow sweep run examples/sweeps/paper_task_tuned_td3_a.yaml
+#   uavflow sweep report paper_task_tuned_ppo_lstm paper_task_tuned_ppo \
+#       paper_task_tuned_td3_a paper_task_tuned_td3_b --out report_tuned
+name: paper_task_tuned_td3_a
+algos: [td3]
+seeds: [0, 1, 2]
+overrides:
+  env.preset: paper
+flows: [builtin]
+steps: 2000000
+training:
+  eval_every: 5
+  eval_episodes: 100
+  checkpoint_every: 10
+resources:
+  cpus: 1
+  torch_threads: 1
