@@ -204,6 +204,8 @@ def test_configs_reject_unknown_keys_wrong_types_and_bad_shapes():
     PPOConfig(num_envs=4, rollout_steps=20, minibatch_size=40),
     PPOLSTMConfig(num_envs=4, rollout_steps=20, chunk_len=10, minibatch_size=40),
     PPOLSTMConfig(num_envs=4, rollout_steps=20, chunk_len=10, minibatch_size=40, skip=True),
+    PPOLSTMConfig(num_envs=4, rollout_steps=20, chunk_len=10, minibatch_size=40,
+                  separate_value=True),
     TD3Config(num_envs=4, iteration_steps=80, learning_starts=40, batch_size=16),
 ], ids=lambda c: c.algo)
 def test_policy_from_state_acts_like_the_agent(config):

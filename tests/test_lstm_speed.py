@@ -42,20 +42,32 @@ def reference(net: ActorCriticLSTM, obs, act, rew, start, h, c):
     return net.heads(torch.cat([feats, hs], -1) if net.skip else hs)
 
 
-def _net_and_chunks(dtype, skip, B=5, L=11, seed=0):
+def reference_both(net: ActorCriticLSTM, obs, act, rew, start, h, c):
+    """:func:`reference` of a net whose value may come from a separate critic network (the
+    state's first rows are the actor's LSTM, the rest the critic's)."""
+    if net.critic is None:
+        return reference(net, obs, act, rew, start, h, c)
+    n = net.hidden_size
+    mean, std, _v = reference(net, obs, act, rew, start, h[:, :n], c[:, :n])
+    return mean, std, reference(net.critic, obs, act, rew, start, h[:, n:], c[:, n:])[2]
+
+
+def _net_and_chunks(dtype, skip, B=5, L=11, seed=0, separate_value=False):
     torch.manual_seed(seed)
-    cfg = PPOLSTMConfig(num_envs=B, rollout_steps=L, chunk_len=L, minibatch_size=B * L, skip=skip)
+    cfg = PPOLSTMConfig(num_envs=B, rollout_steps=L, chunk_len=L, minibatch_size=B * L, skip=skip,
+                        separate_value=separate_value)
     net = ActorCriticLSTM(7, 2, cfg).to(dtype)
     with torch.no_grad():  # fresh biases and heads are near zero: make every path matter
-        for p in (net.cell.bias_ih, net.cell.bias_hh, *net.heads.parameters()):
-            p.uniform_(-1, 1)
+        for part in (net, net.critic) if separate_value else (net,):
+            for p in (part.cell.bias_ih, part.cell.bias_hh, *part.heads.parameters()):
+                p.uniform_(-1, 1)
     g = torch.Generator().manual_seed(seed)
     obs = torch.randn(B, L, 7, generator=g, dtype=dtype)
     act = torch.rand(B, L, 2, generator=g, dtype=dtype) * 2 - 1
     rew = torch.randn(B, L, generator=g, dtype=dtype)
     start = torch.rand(B, L, generator=g) < 0.2
     start[0, 0], start[1, 0] = True, False
-    h0, c0 = (torch.randn(B, 16, generator=g, dtype=dtype) for _ in range(2))
+    h0, c0 = (torch.randn(B, net.state_size, generator=g, dtype=dtype) for _ in range(2))
     return net, (obs, act, rew, start, h0, c0)
 
 
@@ -81,6 +93,39 @@ def test_fused_sequence_matches_torch_values_and_gradients(dtype, skip):
         torch.testing.assert_close(g, g_ref, **tol, msg=name)
 
 
+def test_separate_value_network_is_two_networks():
+    """With ``separate_value`` the actor's outputs and the value are two networks' (the
+    references on the two halves of the state), and each loss moves only its own network."""
+    dtype = torch.float64
+    net, chunks = _net_and_chunks(dtype, skip=False, separate_value=True)
+    assert net.state_size == 32 and net.critic is not None and net.critic.critic is None
+    got, want = net.sequence(*chunks), reference_both(net, *chunks)
+    for g, w in zip(got, want, strict=True):
+        torch.testing.assert_close(g, w, **F64)
+    actor = [p for n, p in net.named_parameters() if not n.startswith("critic.")]
+    critic = list(net.critic.parameters())
+    assert {id(p) for p in net.value_parameters()} == {id(p) for p in critic}
+    value_grads = torch.autograd.grad(got[2].square().sum(), actor + critic, allow_unused=True,
+                                      retain_graph=True)
+    assert all(g is None or not g.any() for g in value_grads[:len(actor)])
+    ref_grads = torch.autograd.grad(want[2].square().sum(), critic, allow_unused=True)
+    for g, g_ref in zip(value_grads[len(actor):], ref_grads, strict=True):
+        if g_ref is None:  # the critic's own action heads feed nothing
+            assert g is None or not g.any()
+        else:
+            torch.testing.assert_close(g, g_ref, **F64)
+    policy_grads = torch.autograd.grad((got[0].sum() + got[1].sum()), critic, allow_unused=True)
+    assert all(g is None or not g.any() for g in policy_grads)
+    with torch.no_grad():  # and a step carries both states as the sequence does
+        obs, act, rew, start, h, c = chunks
+        for t in range(obs.shape[1]):
+            m, s, v, h, c = net.step(obs[:, t], act[:, t], rew[:, t], h, c,
+                                     (~start[:, t]).to(dtype))
+            assert h.shape == (obs.shape[0], 32)
+            for out, w in ((m, want[0][:, t]), (s, want[1][:, t]), (v, want[2][:, t])):
+                torch.testing.assert_close(out, w, **F64)
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
 def test_fused_step_carries_the_state_like_the_sequence(dtype):
     net, (obs, act, rew, start, h, c) = _net_and_chunks(dtype, skip=False)
@@ -94,10 +139,12 @@ def test_fused_step_carries_the_state_like_the_sequence(dtype):
                 torch.testing.assert_close(got, want, **tol)
 
 
-def test_agent_rollout_and_minibatches_match_the_reference():
+@pytest.mark.parametrize("separate_value", [False, True], ids=["shared", "separate"])
+def test_agent_rollout_and_minibatches_match_the_reference(separate_value):
     """What the agent stores while collecting (log-probabilities of its actions, values) and
     what a minibatch of its chunks evaluates to, against the reference on the same chunks."""
-    cfg = PPOLSTMConfig(num_envs=4, rollout_steps=24, chunk_len=8, minibatch_size=32)
+    cfg = PPOLSTMConfig(num_envs=4, rollout_steps=24, chunk_len=8, minibatch_size=32,
+                        separate_value=separate_value, lr_value=3e-3 if separate_value else None)
     agent = make_agent(cfg, ReachEnv(4, seed=0), seed=0)
     agent.train_iteration()  # trained weights, a warm normaliser
     data = agent._collect()
@@ -110,7 +157,7 @@ def test_agent_rollout_and_minibatches_match_the_reference():
     start = batch["keep_fm"][0].t() == 0
     h0, c0 = batch["h0_fm"].t(), batch["c0_fm"].t()
     with torch.no_grad():
-        mean, std, value = reference(agent.net, obs, act_prev, rew_prev, start, h0, c0)
+        mean, std, value = reference_both(agent.net, obs, act_prev, rew_prev, start, h0, c0)
         logp = gaussian_logp(batch["action"], mean, std)
         valid = batch["valid"].bool()
         torch.testing.assert_close(logp[valid], batch["logp"][valid], **F32)

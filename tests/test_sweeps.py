@@ -650,6 +650,10 @@ def test_the_example_specs_are_valid(flow):
     assert len(authors) == 9 and all(t.run_spec["preset"] == "authors" for t in authors)
     decline = expand_trials(load_spec(root / "lstm_decline.yaml"), ["builtin"])
     assert len(decline) == 12 and {t.algo for t in decline} == {"ppo-lstm"}
+    separate = expand_trials(load_spec(root / "lstm_decline_separate.yaml"), ["builtin"])
+    assert [t.seed for t in separate] == [t.seed for t in decline[:3]]
+    assert all(t.run_spec["agent"]["separate_value"] is True for t in separate)
+    decline += separate
     for t in ablation + tuned + authors + decline:
         assert t.run_spec["env"]["preset"] == "paper"
     from uavflow.sweeps.tune import corners, load_tune_spec

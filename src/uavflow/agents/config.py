@@ -85,6 +85,9 @@ class PPOLSTMConfig(_PPOBase):
     #: as the paper).
     skip: bool = False
     chunk_len: int = Field(80, ge=1, description="BPTT length; the chunk's initial state is stored")
+    #: The value has its own trunk and LSTM (False: one network for actor and critic, as the
+    #: paper), so the value loss no longer moves the policy's features; twice the compute.
+    separate_value: bool = False
 
     @model_validator(mode="after")
     def _check_chunks(self) -> Self:

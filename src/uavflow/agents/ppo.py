@@ -70,6 +70,10 @@ class ActorCriticMLP(nn.Module):
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.heads(self.trunk(obs))
 
+    def value_parameters(self) -> list[nn.Parameter]:
+        """What ``lr_value`` applies to: the value head (the trunk is shared)."""
+        return list(self.heads.value.parameters())
+
 
 class PPOAgent(Agent):
     """Memoryless PPO over a NEXT_STEP-autoreset vector env."""
@@ -84,8 +88,8 @@ class PPOAgent(Agent):
             self.net = self._make_net()
         self._params = list(self.net.parameters())  # (walking the modules per step costs)
         groups: list[dict[str, Any]] = [{"params": self._params, "lr": config.lr}]
-        if config.lr_value is not None:  # the value head apart, at its own rate
-            value = {id(p) for p in self.net.heads.value.parameters()}
+        if config.lr_value is not None:  # the value's parameters apart, at their own rate
+            value = {id(p) for p in self.net.value_parameters()}
             groups = [{"params": [p for p in self._params if id(p) not in value],
                        "lr": config.lr},
                       {"params": [p for p in self._params if id(p) in value],

@@ -2,8 +2,10 @@
 
 obs -> FC 64 tanh -> FC 32 tanh -> LSTM 16, whose input is the 32 features plus the previous
 action (unit scale, as executed) and the previous (scaled) reward -> linear heads for mean and
-std (softplus) of each action and the value. One network for actor and critic. With ``skip``
-the heads read the 32 features beside the 16 LSTM outputs.
+std (softplus) of each action and the value. One network for actor and critic, as the paper;
+with ``separate_value`` the value comes from a second network of the same shape (its own
+trunk and LSTM, ``critic.*``), and the recurrent state is both LSTMs' (actor's first). With
+``skip`` the heads read the 32 features beside the 16 LSTM outputs.
 
 Training uses fixed-length chunks of ``chunk_len`` steps cut from the (T, N) rollout, each with
 the LSTM state stored when it was collected; inside a chunk the state and the previous
@@ -33,6 +35,10 @@ class ActorCriticLSTM(nn.Module):
         self.heads = GaussianHeads(head_in, act_dim, config.init_std, config.min_std)
         self.hidden_size = config.lstm_hidden
         self.skip = config.skip
+        self.critic = (ActorCriticLSTM(obs_dim, act_dim, config.model_copy(
+            update={"separate_value": False})) if config.separate_value else None)
+        #: Rows of the recurrent state: the actor's LSTM, then the critic's when separate.
+        self.state_size = config.lstm_hidden * (2 if config.separate_value else 1)
         t, cell, hd = self.trunk, self.cell, self.heads
         # The same Parameter objects for the module's life (optimiser steps, load_state_dict
         # and .to() update them in place), looked up once: the rollout calls this every step.
@@ -41,12 +47,25 @@ class ActorCriticLSTM(nn.Module):
                               hd.mean.weight, hd.mean.bias, hd.std.weight, hd.std.bias,
                               hd.value.weight, hd.value.bias)
 
+    def value_parameters(self) -> list[nn.Parameter]:
+        """What ``lr_value`` applies to: the value head, or the whole critic when separate."""
+        if self.critic is not None:
+            return list(self.critic.parameters())
+        return list(self.heads.value.parameters())
+
     def fused(self, obs, xin, keep, h, c):
         """The whole network on feature-major inputs (see :class:`FusedNet`): obs (D, L*B),
         xin (F + A + 1, L*B) holding the previous actions and rewards in its last rows,
-        keep (L, B), h, c (H, B) -> mean, std (B, L, A), value (B, L), final h, c (H, B)."""
-        return FusedNet.apply(obs, xin, keep, h, c, self.skip, self.heads.min_std,
-                              *self._fused_params)
+        keep (L, B), h, c (state_size, B) -> mean, std (B, L, A), value (B, L), final h, c."""
+        if self.critic is None:
+            return FusedNet.apply(obs, xin, keep, h, c, self.skip, self.heads.min_std,
+                                  *self._fused_params)
+        n_h = self.hidden_size
+        xin_v = xin.clone()  # each network writes its trunk's features into the first rows
+        mean, std, _v, h_a, c_a = FusedNet.apply(obs, xin, keep, h[:n_h], c[:n_h], self.skip,
+                                                 self.heads.min_std, *self._fused_params)
+        _m, _s, value, h_v, c_v = self.critic.fused(obs, xin_v, keep, h[n_h:], c[n_h:])
+        return mean, std, value, torch.cat([h_a, h_v]), torch.cat([c_a, c_v])
 
     def _xin(self, prev: torch.Tensor) -> torch.Tensor:
         """The LSTM input buffer (F + A + 1, n) with ``prev`` (A + 1, n) in its last rows."""
@@ -56,9 +75,16 @@ class ActorCriticLSTM(nn.Module):
         return xin
 
     @torch.no_grad()
-    def step(self, obs, prev_action, prev_reward, h, c, keep):
+    def step(self, obs, prev_action, prev_reward, h, c, keep, actor_only: bool = False):
         """One step for a batch of envs (state zeroed where ``keep`` is 0): mean, std, value,
-        h, c."""
+        h, c (``actor_only``: this network's own LSTM, the critic apart)."""
+        if self.critic is not None and not actor_only:
+            n_h = self.hidden_size
+            mean, std, _v, h_a, c_a = self.step(obs, prev_action, prev_reward, h[:, :n_h],
+                                                c[:, :n_h], keep, actor_only=True)
+            _m, _s, value, h_v, c_v = self.critic.step(obs, prev_action, prev_reward,
+                                                       h[:, n_h:], c[:, n_h:], keep)
+            return mean, std, value, torch.cat([h_a, h_v], 1), torch.cat([c_a, c_v], 1)
         prev = torch.cat([prev_action, prev_reward.unsqueeze(-1)], -1).t()
         mean, std, value, h, c, _saved = net_forward(
             obs.t().contiguous(), self._xin(prev), keep.unsqueeze(0), h.t().contiguous(),
@@ -87,7 +113,7 @@ class PPOLSTMAgent(PPOAgent):
         return ActorCriticLSTM(self.obs_dim, self.act_dim, self.config)
 
     def _init_state(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-        hs = self.config.lstm_hidden
+        hs = self.net.state_size
         return torch.zeros(n, hs), torch.zeros(n, hs)
 
     def _policy_step(self, obs, prev_action, prev_reward, state, episode_start):
@@ -108,8 +134,8 @@ class PPOLSTMAgent(PPOAgent):
         self._prev_a = torch.zeros(n, self.act_dim)
         self._prev_r = torch.zeros(n)
         chunks = cfg.rollout_steps // cfg.chunk_len
-        self._h0 = torch.zeros(chunks, n, cfg.lstm_hidden)
-        self._c0 = torch.zeros(chunks, n, cfg.lstm_hidden)
+        self._h0 = torch.zeros(chunks, n, self.net.state_size)
+        self._c0 = torch.zeros(chunks, n, self.net.state_size)
         self._prev_a_buf = torch.zeros(cfg.rollout_steps, n, self.act_dim)
         self._prev_r_buf = torch.zeros(cfg.rollout_steps, n)
 
@@ -156,8 +182,9 @@ class PPOLSTMAgent(PPOAgent):
         batch["prev_fm"] = feature_major(torch.cat([self._prev_a_buf,
                                                     self._prev_r_buf.unsqueeze(-1)], -1))
         batch["keep_fm"] = feature_major(keep.unsqueeze(-1))
-        batch["h0_fm"] = self._h0.permute(2, 0, 1).reshape(cfg.lstm_hidden, -1).contiguous()
-        batch["c0_fm"] = self._c0.permute(2, 0, 1).reshape(cfg.lstm_hidden, -1).contiguous()
+        rows = self.net.state_size
+        batch["h0_fm"] = self._h0.permute(2, 0, 1).reshape(rows, -1).contiguous()
+        batch["c0_fm"] = self._c0.permute(2, 0, 1).reshape(rows, -1).contiguous()
         return batch
 
     def _minibatches(self) -> tuple[int, int]:
