@@ -646,8 +646,11 @@ def test_the_example_specs_are_valid(flow):
         (a, s) for a in ("ppo-lstm", "ppo", "td3") for s in range(5))
     assert {t.algo: t.run_spec["training"]["total_steps"] for t in tuned} == {
         "ppo-lstm": 30_000_000, "ppo": 30_000_000, "td3": 2_000_000}
-    authors = expand_trials(load_spec(root / "paper_task_authors.yaml"), ["builtin"])
+    authors = [t for part in ("ppo", "td3") for t in expand_trials(
+        load_spec(root / f"paper_task_authors_{part}.yaml"), ["builtin"])]
     assert len(authors) == 9 and all(t.run_spec["preset"] == "authors" for t in authors)
+    assert {t.algo: t.run_spec["training"]["total_steps"] for t in authors} == {
+        "ppo-lstm": 10_000_000, "ppo": 10_000_000, "td3": 2_000_000}
     decline = expand_trials(load_spec(root / "lstm_decline.yaml"), ["builtin"])
     assert len(decline) == 12 and {t.algo for t in decline} == {"ppo-lstm"}
     separate = expand_trials(load_spec(root / "lstm_decline_separate.yaml"), ["builtin"])
