@@ -109,13 +109,41 @@ def test_what_3d_runs_lack_says_so_in_one_line(flows, tmp_path, monkeypatch, cap
     rec3d, rec2d = flows
     run = start_run(prepare(spec(80), flow=rec3d), tmp_path / "runs").run().run_dir
     cases = [(("eval", run, "--policy", "planner", "-n", "2"), "does not fly it yet"),
-             (("eval", run, "--flow", rec2d, "-n", "2"), "a 2D vs a 3D record"),
-             (("plot", run, "--no-animate", "-n", "2"), "not supported yet")]
+             (("eval", run, "--flow", rec2d, "-n", "2"), "a 2D vs a 3D record")]
     for args, message in cases:
         code, _, err = run_cli(monkeypatch, capsys, *args)
         assert code != 0 and message in err and "Traceback" not in err, (args, err)
         assert sum(line.startswith("error:") for line in err.splitlines()) == 1, err
-    assert (run / "plots" / "learning_curve.png").is_file()  # what is supported was drawn
+
+
+def test_plot_of_a_3d_run_draws_side_and_top_views(flows, tmp_path, monkeypatch, capsys):
+    from PIL import Image
+
+    rec3d, _ = flows
+    # 3 iterations, a step checkpoint at the second: an early and a late policy for mu/sigma
+    run = start_run(prepare(spec(240), flow=rec3d), tmp_path / "runs").run().run_dir
+    code, out, err = run_cli(monkeypatch, capsys, "plot", run, "-n", "4")
+    assert code == 0, err
+    plots = run / "plots"
+    for name in ("learning_curve.png", "trajectories.png", "episode.gif", "mu_sigma.png"):
+        assert (plots / name).stat().st_size > 2000, name
+    with Image.open(plots / "trajectories.png") as im:  # two stacked views: taller than wide
+        assert im.height > 0.8 * im.width
+    with Image.open(plots / "episode.gif") as gif:  # one frame per step of the episode
+        assert gif.n_frames >= 2
+
+
+def test_3d_views_cut_the_buildings_where_the_plane_does():
+    from uavflow.plots.trajectories3d import plane_values
+
+    flow = paper_geometry_flow3d("uniform", u0=1.0)
+    side, extent = plane_values(flow, 0, "side", 0.0)
+    assert side.shape == (flow.y.size, flow.x.size) and extent[0] < flow.x[0]
+    top, _ = plane_values(flow, 0, "top", 0.75)
+    assert top.shape == (flow.z.size, flow.x.size)
+    k = int(np.searchsorted(flow.y, 0.75))
+    np.testing.assert_array_equal(top == 0.0, flow.solid[:, k] == 1)  # solid where cut
+    assert (side == 0.0).any() and (side == 1.0).any()
 
 
 def test_straight_baseline_flies_3d_to_targets_in_still_air():

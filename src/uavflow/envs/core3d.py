@@ -74,8 +74,7 @@ class EnvCore3D(CoreBase):
         if cfg.body is None and not (self.speed_cap > 0 and self.vertical_speed_cap > 0):
             raise ConfigError("the flow is still (v_ref = 0), so set the env's speed_cap and "
                               "vertical_speed_cap")
-        periodic_time = bool(int(f.attrs.get("periodic_time", 0)))
-        self.time_mode = resolve_time_mode(cfg.time_mode, periodic_time)
+        self.time_mode = resolve_time_mode(cfg.time_mode, f.periodic_time)
         self.start_frames = f0, f1 = start_frame_range(cfg.max_steps, self.dt, cfg.start_frames,
                                                        f.nt, f.dt, self.time_mode)
 

@@ -21,7 +21,7 @@ from uavflow.evaluate.evaluation import (
     step_checkpoints,
     write_result,
 )
-from uavflow.flow.dataset import open_flow
+from uavflow.flow.dataset import open_flow, open_flow3d
 from uavflow.io import atomic_write_text
 
 #: Episodes of the evaluation ``plot`` runs when the run has none yet.
@@ -114,18 +114,18 @@ def plot_result(json_path: str | os.PathLike[str], out_dir: str | os.PathLike[st
     json_path, out = Path(json_path), Path(out_dir)
     doc = load_result(json_path)
     traj = load_trajectories(json_path)
-    if "start_volume" in doc["env"]:
-        raise UavflowError(f"{json_path.name} is an evaluation of the 3D env: its trajectory "
-                           "figures are not supported yet")
     flow_path = Path(doc["flow"]["path"])
     if not flow_path.is_file():
         raise UavflowError(f"the flow of {json_path.name} ({flow_path}) is missing")
-    flow = open_flow(flow_path)
-    radius = doc["env"]["target_radius"]
     rates = doc["summary"]["rates"]
     who = _who(doc)
     tag = (f"{who} on {flow_path.stem}: SR {100 * rates['success']['rate']:.1f}%, "
            f"CR {100 * rates['crash']['rate']:.1f}% ({doc['episodes']} episodes)")
+    if "start_volume" in doc["env"]:
+        return _plot_result3d(doc, traj, open_flow3d(flow_path), out, animate,
+                              max_trajectories, tag, json_path.name + note)
+    flow = open_flow(flow_path)
+    radius = doc["env"]["target_radius"]
     written = [
         Written(render_trajectories(flow, traj, out / "trajectories.png",
                                     max_episodes=max_trajectories, title=tag),
@@ -142,6 +142,24 @@ def plot_result(json_path: str | os.PathLike[str], out_dir: str | os.PathLike[st
             flow, traj, e, out / "episode.gif", time_mode=_time_mode(doc, flow),
             target_radius=radius, title=f"{who}, episode {e} ({outcomes[e]})"),
             f"animation of episode {e}"))
+    return written
+
+
+def _plot_result3d(doc: dict[str, Any], traj: dict[str, np.ndarray], flow: Any, out: Path,
+                   animate: bool, max_trajectories: int, tag: str, what: str) -> list[Written]:
+    """The 3D env's figures: side and top views of the trajectories, an episode's GIF."""
+    from uavflow.plots.trajectories3d import render_episode_animation3d, render_trajectories3d
+
+    written = [Written(render_trajectories3d(flow, traj, out / "trajectories.png",
+                                             max_episodes=max_trajectories, title=tag),
+                       f"trajectories of {what}: side and top views")]
+    if animate:
+        outcomes = np.asarray(traj["outcome"], dtype=str)
+        ok = np.flatnonzero(outcomes == "success")
+        e = int(ok[0]) if ok.size else 0
+        written.append(Written(render_episode_animation3d(
+            flow, traj, e, out / "episode.gif", time_mode=_time_mode(doc, flow),
+            title=f"{_who(doc)}, episode {e} ({outcomes[e]})"), f"animation of episode {e}"))
     return written
 
 
@@ -169,9 +187,6 @@ def plot_run(run_dir: str | os.PathLike[str], result: str | os.PathLike[str] | N
     written.append(Written(render_learning_curve(
         metrics, out / "learning_curve.png", title=f"{algo} — {run.run_id}",
         colour=AGENT_COLOURS.get(algo, "tab:red")), "learning curve (return EMA ± std, SR/CR)"))
-    if run.config.env_kind == "urban3d":
-        raise UavflowError(f"wrote {written[0].path}; the trajectory, animation and mu/sigma "
-                           "figures of the 3D env are not supported yet")
 
     json_path, fresh = ensure_evaluation(run, result, episodes, seed)
     note = " (evaluated now)" if fresh else ""

@@ -696,6 +696,11 @@ class FlowField3D:
         return float((self.time[-1] - self.time[0]) / (self.nt - 1)) if self.nt > 1 else 0.0
 
     @property
+    def periodic_time(self) -> bool:
+        """Whether the record says it is periodic in time (as :attr:`FlowField.periodic_time`)."""
+        return bool(int(self.attrs.get("periodic_time", 0)))
+
+    @property
     def bounds(self) -> tuple[float, float, float, float, float, float]:
         """Domain (xmin, xmax, ymin, ymax, zmin, zmax)."""
         return (float(self.x[0]), float(self.x[-1]), float(self.y[0]), float(self.y[-1]),
@@ -734,7 +739,7 @@ class FlowField3D:
                      "z": list(self.bounds[4:6])},
             "time": {"frames": self.nt, "start": float(self.time[0]), "end": float(self.time[-1]),
                      "dt": self.dt},
-            "v_max": self.v_max, "v_ref": self.v_ref, "periodic_time": False,
+            "v_max": self.v_max, "v_ref": self.v_ref, "periodic_time": self.periodic_time,
             "reynolds_number": self.attrs.get("reynolds_number"),
             "length_scale": self.attrs.get("length_scale"),
             "velocity_scale": self.attrs.get("velocity_scale"),
