@@ -15,7 +15,7 @@ import pytest
 
 from tests.cli_helpers import run_cli
 from tests.test_runs import assert_same_state
-from uavflow.envs.config3d import EnvConfig3D
+from uavflow.envs.config3d import EnvConfig3D, Volume
 from uavflow.envs.testing import (
     paper_geometry_dataset3d,
     paper_geometry_flow,
@@ -108,7 +108,7 @@ def test_a_record_of_the_other_dimension_is_refused(flows):
 def test_what_3d_runs_lack_says_so_in_one_line(flows, tmp_path, monkeypatch, capsys):
     rec3d, rec2d = flows
     run = start_run(prepare(spec(80), flow=rec3d), tmp_path / "runs").run().run_dir
-    cases = [(("eval", run, "--policy", "planner", "-n", "2"), "does not fly it yet"),
+    cases = [(("eval", run, "--policy", "optimal", "-n", "2"), "does not fly it yet"),
              (("eval", run, "--flow", rec2d, "-n", "2"), "a 2D vs a 3D record")]
     for args, message in cases:
         code, _, err = run_cli(monkeypatch, capsys, *args)
@@ -160,8 +160,25 @@ def test_straight_baseline_flies_3d_to_targets_in_still_air():
     np.testing.assert_array_equal(first, np.stack(
         [result.table[f"start_{a}"] for a in "xyz"], axis=1))
     assert np.all(np.abs(result.table["target_z"]) <= 0.5) and result.table["target_z"].std() > 0
-    with pytest.raises(UavflowError, match="planner baseline does not fly the 3D env"):
-        make_baseline("planner", env)
+    with pytest.raises(UavflowError, match="unknown baseline"):
+        make_baseline("nope", env)
+
+
+def test_planner_flies_round_the_buildings_in_3d_where_straight_crashes():
+    # Still air, the two buildings on the centre span: starts and targets at building height
+    # near z = 0, so the straight line hits the first building; the 3D path goes round it.
+    flow = paper_geometry_flow3d("uniform", u0=0.0)
+    cfg = EnvConfig3D.preset("default", max_steps=200, flow_speed=1.0).model_copy(update={
+        "start_volume": Volume(x=(-1.8, -1.2), y=(0.3, 0.7), z=(-0.2, 0.2)),
+        "target_volume": Volume(x=(2.6, 3.4), y=(0.3, 0.7), z=(-0.2, 0.2))})
+    env = UrbanFlow3DVectorEnv(8, flow, cfg)
+    straight = run_episodes(env, make_baseline("straight", env), 16, seed=3)
+    planner = run_episodes(env, make_baseline("planner", env), 16, seed=3)
+    np.testing.assert_array_equal(straight.table["target_x"], planner.table["target_x"])
+    assert (straight.table["outcome"] == "crash").mean() >= 0.5
+    assert (planner.table["outcome"] == "success").all()
+    grid = make_baseline("planner", env).grid
+    assert grid.shape == (41, 31, 61) and grid.graph.shape[0] == 41 * 31 * 61
 
 
 def test_straight_baseline_on_a_3d_run(flows, tmp_path, monkeypatch, capsys):

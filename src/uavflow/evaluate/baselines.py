@@ -22,7 +22,9 @@ negative, so it points the heading along the error or against it, whichever is n
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -31,12 +33,15 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from uavflow.envs.core3d import EnvCore3D
+from uavflow.envs.dynamics3d import sample_many3d
 from uavflow.errors import UavflowError
 from uavflow.evaluate.pilots import FlightState, PilotOutput
-from uavflow.flow.dataset import FlowField, shapes_mask
+from uavflow.flow.dataset import FlowField, FlowField3D, boxes_mask, shapes_mask
 from uavflow.flow.sampler import FlowSampler
 
 BASELINES = ("straight", "planner")
+#: The 3D planner's grid spacing at least (h): 61 x 31 x 41 cells on the default domain.
+PLANNER3D_RESOLUTION = 0.1
 #: Default cruise speed of the baselines, as a fraction of the env's speed cap.
 CRUISE_FRACTION = 0.5
 
@@ -133,70 +138,85 @@ class StraightPolicy:
 
 
 class OccupancyGrid:
-    """Free space of a flow's domain on a regular grid, obstacles inflated by ``margin``."""
+    """Free space of a flow's domain on a regular grid, obstacles, ground and edges inflated
+    by ``margin``: the plane (x, y) of a 2D record, or the volume (x, y, z) of a 3D one.
+    Arrays are indexed in reverse axis order ((y, x) or (z, y, x)); points are (x, y[, z])."""
 
-    def __init__(self, flow: FlowField, resolution: float = 0.05, margin: float = 0.2) -> None:
-        xmin, xmax, ymin, ymax = flow.bounds
-        nx = int(round((xmax - xmin) / resolution)) + 1
-        ny = int(round((ymax - ymin) / resolution)) + 1
-        self.x = np.linspace(xmin, xmax, nx)
-        self.y = np.linspace(ymin, ymax, ny)
-        self.res = (self.x[1] - self.x[0], self.y[1] - self.y[0])
-        X, Y = np.meshgrid(self.x, self.y)
-        edge = ((X < xmin + margin) | (X > xmax - margin) | (Y < ymin + margin)
-                | (Y > ymax - margin))
-        self.blocked = shapes_mask(self.x, self.y, flow.obstacles, flow.circles, pad=margin) | edge
+    def __init__(self, flow: FlowField | FlowField3D, resolution: float = 0.05,
+                 margin: float = 0.2) -> None:
+        bounds = np.reshape(np.asarray(flow.bounds, dtype=float), (-1, 2))  # rows: x, y[, z]
+        self.axes = [np.linspace(lo, hi, int(round((hi - lo) / resolution)) + 1)
+                     for lo, hi in bounds]
+        self.x, self.y = self.axes[0], self.axes[1]
+        self.res = tuple(float(a[1] - a[0]) for a in self.axes)
+        coords = np.meshgrid(*self.axes[::-1], indexing="ij")[::-1]  # coords[d]: axis d's
+        edge = np.zeros(coords[0].shape, dtype=bool)
+        for c, (lo, hi) in zip(coords, bounds, strict=True):
+            edge |= (c < lo + margin) | (c > hi - margin)
+        if len(self.axes) == 3:
+            self.blocked = boxes_mask(*self.axes, flow.obstacles, pad=margin) | edge
+        else:
+            self.blocked = shapes_mask(self.x, self.y, flow.obstacles, flow.circles,
+                                       pad=margin) | edge
         self.shape = self.blocked.shape
         self.graph = self._graph()
 
     def _graph(self) -> coo_matrix:
-        ny, nx = self.shape
-        idx = np.arange(ny * nx).reshape(ny, nx)
-        free = ~self.blocked
+        """Every free cell joined to its free neighbours (8 in 2D, 26 in 3D), by distance; a
+        diagonal move only where the cells it passes between are free (no clipped corners)."""
+        shape, free = self.shape, ~self.blocked
+        idx = np.arange(free.size).reshape(shape)
+        spacing = np.array(self.res[::-1])  # in array-axis order
+        offsets = [o for o in itertools.product((-1, 0, 1), repeat=len(shape))
+                   if next((v for v in o if v), 0) > 0]  # one of each +-pair
         rows, cols, wts = [], [], []
-        dx, dy = self.res
-        for sj, si in ((0, 1), (1, 0), (1, 1), (1, -1)):
-            a = idx[max(0, -sj):ny - max(0, sj), max(0, -si):nx - max(0, si)]
-            b = idx[max(0, sj):ny - max(0, -sj) or None, max(0, si):nx - max(0, -si) or None]
-            fa = free.ravel()[a.ravel()] & free.ravel()[b.ravel()]
-            if sj and si:  # no diagonal moves that clip a blocked corner
-                ja, ia = np.divmod(a.ravel(), nx)
-                fa &= free[ja + sj, ia] & free[ja, ia + si]
-            rows.append(a.ravel()[fa])
-            cols.append(b.ravel()[fa])
-            wts.append(np.full(int(fa.sum()), math.hypot(si * dx, sj * dy)))
+        for o in offsets:
+            src = tuple(slice(max(0, -k), n - max(0, k)) for k, n in zip(o, shape, strict=True))
+            dst = tuple(slice(max(0, k), n - max(0, -k)) for k, n in zip(o, shape, strict=True))
+            ok = free[src] & free[dst]
+            moved = [d for d, k in enumerate(o) if k]
+            for r in range(1, len(moved)):  # the cells between a diagonal's two ends
+                for part in itertools.combinations(moved, r):
+                    via = tuple(slice(max(0, k) if d in part else max(0, -k),
+                                      n - max(0, -k) if d in part else n - max(0, k))
+                                for d, (k, n) in enumerate(zip(o, shape, strict=True)))
+                    ok &= free[via]
+            rows.append(idx[src][ok])
+            cols.append(idx[dst][ok])
+            wts.append(np.full(int(ok.sum()), float(np.linalg.norm(np.array(o) * spacing))))
         r, c, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
-        n = ny * nx
-        return coo_matrix((w, (r, c)), shape=(n, n)).tocsr()
+        return coo_matrix((w, (r, c)), shape=(free.size, free.size)).tocsr()
+
+    def _cell(self, p: np.ndarray) -> tuple[int, ...]:
+        return tuple(int(np.clip(round((p[d] - a[0]) / self.res[d]), 0, a.size - 1))
+                     for d, a in reversed(list(enumerate(self.axes))))
 
     def node(self, p: np.ndarray) -> int:
         """The free cell nearest to point ``p`` (a start inside the margin still plans)."""
-        ny, nx = self.shape
-        i = int(np.clip(round((p[0] - self.x[0]) / self.res[0]), 0, nx - 1))
-        j = int(np.clip(round((p[1] - self.y[0]) / self.res[1]), 0, ny - 1))
-        if not self.blocked[j, i]:
-            return j * nx + i
-        fj, fi = np.nonzero(~self.blocked)
-        k = int(np.argmin((self.x[fi] - p[0]) ** 2 + (self.y[fj] - p[1]) ** 2))
-        return int(fj[k] * nx + fi[k])
+        cell = self._cell(p)
+        if not self.blocked[cell]:
+            return int(np.ravel_multi_index(cell, self.shape))
+        free = np.nonzero(~self.blocked)  # array-axis order
+        d2 = sum((self.axes[d][free[len(self.axes) - 1 - d]] - p[d]) ** 2
+                 for d in range(len(self.axes)))
+        k = int(np.argmin(d2))
+        return int(np.ravel_multi_index(tuple(f[k] for f in free), self.shape))
 
     def point(self, node: int) -> np.ndarray:
-        j, i = divmod(int(node), self.shape[1])
-        return np.array([self.x[i], self.y[j]])
+        cell = np.unravel_index(int(node), self.shape)[::-1]  # x first
+        return np.array([a[i] for a, i in zip(self.axes, cell, strict=True)])
 
     def visible(self, p: np.ndarray, q: np.ndarray) -> bool:
         """True when the segment p-q stays in free cells."""
-        n = max(2, int(np.hypot(*(q - p)) / (0.5 * min(self.res))) + 1)
-        s = np.linspace(0.0, 1.0, n)[:, None]
-        pts = p + s * (q - p)
-        i = np.clip(np.rint((pts[:, 0] - self.x[0]) / self.res[0]).astype(int), 0,
-                    self.shape[1] - 1)
-        j = np.clip(np.rint((pts[:, 1] - self.y[0]) / self.res[1]).astype(int), 0,
-                    self.shape[0] - 1)
-        return not self.blocked[j, i].any()
+        n = max(2, int(np.linalg.norm(q - p) / (0.5 * min(self.res))) + 1)
+        pts = p + np.linspace(0.0, 1.0, n)[:, None] * (q - p)
+        cells = tuple(np.clip(np.rint((pts[:, d] - a[0]) / self.res[d]).astype(int), 0,
+                              a.size - 1) for d, a in reversed(list(enumerate(self.axes))))
+        return not self.blocked[cells].any()
 
     def shortest_path(self, start: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """Waypoints (m, 2) from ``start`` to ``target``: Dijkstra, then string pulling."""
+        """Waypoints (m, 2 or 3) from ``start`` to ``target``: Dijkstra, then string
+        pulling."""
         s, t = self.node(start), self.node(target)
         _, pred = dijkstra(self.graph, directed=False, indices=t, return_predecessors=True)
         if s != t and pred[s] < 0:
@@ -220,18 +240,21 @@ class OccupancyGrid:
 def _densify(path: np.ndarray, spacing: float) -> np.ndarray:
     out = [path[:1]]
     for p, q in zip(path[:-1], path[1:], strict=True):
-        n = max(1, int(math.ceil(np.hypot(*(q - p)) / spacing)))
+        n = max(1, int(math.ceil(np.linalg.norm(q - p) / spacing)))
         out.append(p + np.linspace(0, 1, n + 1)[1:, None] * (q - p))
     return np.concatenate(out)
 
 
 class PlannerPolicy:
-    """Shortest path on the inflated occupancy grid, tracked by pure pursuit (flow-unaware)."""
+    """Shortest path on the inflated occupancy grid, tracked by pure pursuit (flow-unaware),
+    in 2D or 3D (the controller and the ground-velocity sampler say which)."""
 
     name = "planner"
 
-    def __init__(self, grid: OccupancyGrid, controller: TrackingController, speed: float,
-                 lookahead: float = 1.5, sampler: FlowSampler | None = None) -> None:
+    def __init__(self, grid: OccupancyGrid, controller: TrackingController | TrackingController3D,
+                 speed: float, lookahead: float = 1.5,
+                 sampler: FlowSampler | Callable[[FlightState], np.ndarray] | None = None
+                 ) -> None:
         self.grid = grid
         self.sampler = sampler
         self.controller = controller
@@ -242,7 +265,7 @@ class PlannerPolicy:
         self.spacing = 0.5 * min(grid.res)
 
     def reset(self, num_envs: int) -> None:
-        self.paths = [np.zeros((1, 2))] * num_envs
+        self.paths = [np.zeros((1, len(self.grid.axes)))] * num_envs
         self.progress = np.zeros(num_envs, dtype=np.int64)
 
     def observe(self, reward: np.ndarray, terminated: np.ndarray, truncated: np.ndarray) -> None:
@@ -264,9 +287,11 @@ class PlannerPolicy:
             k = lo + int(np.argmin(np.sum((win - state.position[j]) ** 2, axis=1)))
             self.progress[j] = k
             aims[j] = pts[min(k + ahead, len(pts) - 1)]
-        if self.sampler is not None:  # track the ground velocity (as from GPS)
+        if isinstance(self.sampler, FlowSampler):  # track the ground velocity (as from GPS)
             u, v = self.sampler.velocity(state.position[:, 0], state.position[:, 1], state.time)
             state = replace(state, velocity=state.velocity + np.stack([u, v], axis=1))
+        elif self.sampler is not None:
+            state = replace(state, velocity=state.velocity + self.sampler(state))
         return PilotOutput(self.controller(state, _towards(state.position, aims, self.speed)))
 
 
@@ -280,10 +305,20 @@ def make_baseline(name: str, env: Any, speed: float | None = None, margin: float
     controller = TrackingController(cfg.accel_max, cfg.angular_accel_max, core.dt)
     speed = CRUISE_FRACTION * core.speed_cap if speed is None else speed
     if isinstance(core, EnvCore3D):
-        if name != "straight":
-            raise UavflowError(f"the {name} baseline does not fly the 3D env yet (straight "
-                               "does)")
-        return StraightPolicy(TrackingController3D(controller, cfg.vertical_accel_max), speed)
+        controller3d = TrackingController3D(controller, cfg.vertical_accel_max)
+        if name == "straight":
+            return StraightPolicy(controller3d, speed)
+        if name == "planner":
+            # A coarser grid than in 2D: 26 neighbours per cell, and one search per episode.
+            def ground_wind(state: FlightState) -> np.ndarray:
+                p = state.position
+                return sample_many3d(core.uvw, core.grid, p[:, 0].copy(), p[:, 1].copy(),
+                                     p[:, 2].copy(), state.time.astype(np.float64))
+
+            return PlannerPolicy(OccupancyGrid(env.flow, max(resolution, PLANNER3D_RESOLUTION),
+                                               margin), controller3d, speed,
+                                 sampler=ground_wind)
+        raise UavflowError(f"unknown baseline {name!r}; choose one of {', '.join(BASELINES)}")
     if name == "straight":
         return StraightPolicy(controller, speed)
     if name == "planner":

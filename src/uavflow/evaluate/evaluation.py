@@ -208,9 +208,9 @@ def evaluate_baseline(name: str, flow: str | os.PathLike[str] | FlowField | None
     run = None
     if run_dir is not None:
         run = open_run(run_dir)
-        if run.config.env_kind == "urban3d" and name != "straight":
-            raise UavflowError(f"run {run.run_id} flies the 3D env: the {name} baseline does "
-                               "not fly it yet (straight does)")
+        if run.config.env_kind == "urban3d" and name == "optimal":
+            raise UavflowError(f"run {run.run_id} flies the 3D env: the optimal reference "
+                               "does not fly it yet (straight and planner do)")
         field = _flow_for_run(run, flow if not isinstance(flow, FlowField) else None)
         env_config = run.config.eval_env
     else:
