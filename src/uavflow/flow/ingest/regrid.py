@@ -8,7 +8,11 @@ serves every snapshot and applying it is a sparse mat-vec.
 
 - :func:`sem_interpolator`: spectral elements (2D, or a 3D slice): each grid
   node is located in an element by Newton iteration on the isoparametric map
-  and gets that element's tensor-product Lagrange weights (spectral accuracy).
+  (:func:`locate_on_elements`, any dimension) and gets that element's
+  tensor-product Lagrange weights (spectral accuracy).
+- :func:`volume_interpolator`: the same for 3D elements onto a 3D grid; its
+  :class:`VolumeInterpolator` keeps the weights per axis (3n per node, not the
+  n^3 of a sparse row) and applies them by sum factorisation.
 - :func:`scattered_interpolator`: any point cloud: Delaunay triangles with
   barycentric weights; triangles much longer than the local point spacing
   span a hole and count as outside.
@@ -17,6 +21,7 @@ serves every snapshot and applying it is a sparse mat-vec.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +31,7 @@ from uavflow.flow.ingest.errors import IngestError
 from uavflow.flow.ingest.gll import gll_points, lagrange
 
 _PAIR_CHUNK = 16384
+_APPLY_VALUES = 1 << 21  # nodal values gathered per block when applying
 
 
 @dataclass(frozen=True)
@@ -66,100 +72,200 @@ def _candidate_pairs(lo: np.ndarray, hi: np.ndarray, axis: np.ndarray) -> tuple[
     return i0, np.maximum(i1 - i0, 0)
 
 
+def locate_on_elements(coords: Sequence[np.ndarray], axes: Sequence[np.ndarray],
+                       tol: float = 1e-7, on_chunk: Callable[[int, int], None] | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Find the grid nodes (tensor grid of ``axes``, x first) inside spectral elements.
+
+    ``coords`` are the element node coordinates, one ``(nel, *[n] * d)`` array per axis
+    (x first; the fast node index last), for d = 2 or 3. Returns the flat grid index of
+    each node found (ascending, C order of the grid ``(..., y, x)``), the element holding
+    it (the one holding it most in its interior), its reference coordinates ``(m, d)``
+    (r along the fast index first), and the ``outside`` mask of the grid.
+    ``on_chunk(done, total)`` reports progress over the candidate pairs.
+    """
+    xe = np.stack([np.asarray(c, np.float64) for c in coords], axis=1)  # (nel, d, n...)
+    nel, d = xe.shape[:2]
+    n = xe.shape[-1]
+    if xe.shape[2:] != (n,) * d or len(axes) != d:
+        raise IngestError(f"elements of {'x'.join(map(str, xe.shape[2:]))} nodes for a "
+                          f"{len(axes)}D grid are not supported")
+    lo, hi = xe.min(axis=tuple(range(2, 2 + d))), xe.max(axis=tuple(range(2, 2 + d)))
+    size = (hi - lo).max(axis=1)
+    pad = 0.05 * size[:, None] + 1e-12  # curved edges bulge a little past the nodes
+    starts, counts = zip(*(_candidate_pairs(lo[:, a] - pad[:, 0], hi[:, a] + pad[:, 0], axes[a])
+                           for a in range(d)), strict=True)
+    count = np.prod(np.stack(counts), axis=0)
+    total = int(count.sum())
+    elem = np.repeat(np.arange(nel), count)
+    local = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
+    shape = tuple(a.size for a in axes[::-1])  # grid (..., y, x)
+    gidx = np.zeros(total, np.int64)
+    stride = 1
+    for a in range(d):  # x is the fast grid index
+        c = np.maximum(counts[a][elem], 1)
+        gidx += (starts[a][elem] + local % c) * stride
+        local //= c
+        stride *= axes[a].size
+    grid_pts = np.stack(np.unravel_index(gidx, shape)[::-1], axis=1)  # (total, d) indices
+    nodes = gll_points(n)
+    chunk = max(256, _PAIR_CHUNK * 100 // n ** d)
+    keep: list[tuple[np.ndarray, ...]] = []
+    for start in range(0, total, chunk):
+        sl = slice(start, start + chunk)
+        e = elem[sl]
+        pts = np.stack([axes[a][grid_pts[sl, a]] for a in range(d)], axis=1)
+        ref, ok = _locate(xe[e], pts, nodes, size[e], tol)
+        keep.append((gidx[sl][ok], e[ok], ref[ok], np.abs(ref[ok]).max(axis=1)))
+        if on_chunk is not None:
+            on_chunk(min(start + chunk, total), total)
+    g, e, ref, score = (np.concatenate(p) for p in zip(*keep, strict=True)) if keep else (
+        np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, d)), np.zeros(0))
+    order = np.lexsort((score, g))
+    g, e, ref = g[order], e[order], ref[order]
+    first = np.ones(g.size, bool)
+    first[1:] = g[1:] != g[:-1]
+    outside = np.ones(int(np.prod(shape)), bool)
+    outside[g[first]] = False
+    return g[first], e[first], np.clip(ref[first], -1, 1), outside.reshape(shape)
+
+
 def sem_interpolator(xe: np.ndarray, ye: np.ndarray, gx: np.ndarray, gy: np.ndarray,
                      tol: float = 1e-7) -> GridInterpolator:
     """Interpolator from nodal values on 2D spectral elements ``(nel, nb, na)`` (GLL
     nodes, ``a`` the fast index) to the grid ``gx`` x ``gy``."""
-    xe = np.asarray(xe, np.float64)
-    ye = np.asarray(ye, np.float64)
-    nel, nb, na = xe.shape
-    ra, rb = gll_points(na), gll_points(nb)
-    ex0, ex1 = xe.min(axis=(1, 2)), xe.max(axis=(1, 2))
-    ey0, ey1 = ye.min(axis=(1, 2)), ye.max(axis=(1, 2))
-    size = np.maximum(ex1 - ex0, ey1 - ey0)
-    pad = 0.05 * size + 1e-12  # curved edges bulge a little past the nodes
-    ix0, cx = _candidate_pairs(ex0 - pad, ex1 + pad, gx)
-    iy0, cy = _candidate_pairs(ey0 - pad, ey1 + pad, gy)
-    count = cx * cy
-    total = int(count.sum())
-    elem = np.repeat(np.arange(nel), count)
-    local = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
-    gi = ix0[elem] + local % np.maximum(cx[elem], 1)
-    gj = iy0[elem] + local // np.maximum(cx[elem], 1)
-
-    nx = gx.size
-    keep_grid, keep_elem, keep_r, keep_s, keep_score = [], [], [], [], []
-    for start in range(0, total, _PAIR_CHUNK):
-        sl = slice(start, start + _PAIR_CHUNK)
-        e, px, py = elem[sl], gx[gi[sl]], gy[gj[sl]]
-        r, s, ok = _locate(xe[e], ye[e], px, py, ra, rb, size[e], tol)
-        score = np.maximum(np.abs(r), np.abs(s))
-        keep_grid.append((gj[sl] * nx + gi[sl])[ok])
-        keep_elem.append(e[ok])
-        keep_r.append(r[ok])
-        keep_s.append(s[ok])
-        keep_score.append(score[ok])
-    g = np.concatenate(keep_grid) if keep_grid else np.zeros(0, np.int64)
-    e = np.concatenate(keep_elem) if keep_elem else np.zeros(0, np.int64)
-    r = np.concatenate(keep_r) if keep_r else np.zeros(0)
-    s = np.concatenate(keep_s) if keep_s else np.zeros(0)
-    score = np.concatenate(keep_score) if keep_score else np.zeros(0)
-    # One element per grid node: the one holding it most in its interior.
-    order = np.lexsort((score, g))
-    g, e, r, s = g[order], e[order], r[order], s[order]
-    first = np.ones(g.size, bool)
-    first[1:] = g[1:] != g[:-1]
-    g, e = g[first], e[first]
-    r, s = np.clip(r[first], -1, 1), np.clip(s[first], -1, 1)
-
-    la, lb = lagrange(r, na), lagrange(s, nb)
+    nel, nb, na = np.shape(xe)
+    g, e, ref, outside = locate_on_elements((xe, ye), (gx, gy), tol)
+    la, lb = lagrange(ref[:, 0], na), lagrange(ref[:, 1], nb)
     w = (lb[:, :, None] * la[:, None, :]).reshape(g.size, nb * na)
     cols = e[:, None] * (nb * na) + np.arange(nb * na)[None, :]
-    ngrid = gy.size * nx
     rows = np.repeat(g, nb * na)
-    matrix = sp.csr_matrix((w.ravel(), (rows, cols.ravel())), shape=(ngrid, nel * nb * na))
-    outside = np.ones(ngrid, bool)
-    outside[g] = False
-    return GridInterpolator(matrix, outside.reshape(gy.size, nx))
+    matrix = sp.csr_matrix((w.ravel(), (rows, cols.ravel())),
+                           shape=(outside.size, nel * nb * na))
+    return GridInterpolator(matrix, outside)
 
 
-def _locate(x: np.ndarray, y: np.ndarray, px: np.ndarray, py: np.ndarray, ra: np.ndarray,
-            rb: np.ndarray, size: np.ndarray, tol: float,
-            iters: int = 25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reference coordinates (r, s) of points (px, py) in elements (P, nb, na) by Newton
-    iteration on the isoparametric map; ``ok`` where the point lies in the element."""
-    na, nb = ra.size, rb.size
-    d2 = (x - px[:, None, None]) ** 2 + (y - py[:, None, None]) ** 2
-    near = np.argmin(d2.reshape(len(px), -1), axis=1)
-    r, s = ra[near % na].copy(), rb[near // na].copy()
-    active = np.arange(len(px))
+@dataclass(frozen=True)
+class VolumeInterpolator:
+    """Tensor-product weights from nodal values on 3D spectral elements ``(nel, n, n, n)``
+    to a ``(nz, ny, nx)`` grid: grid node ``rows[k]`` lies in element ``elem[k]`` with
+    Lagrange weights ``weights[a][k]`` along each element axis (fast first). Applied by
+    sum factorisation, 3n weights per node instead of the n^3 of a sparse matrix."""
+
+    rows: np.ndarray
+    elem: np.ndarray
+    weights: tuple[np.ndarray, np.ndarray, np.ndarray]
+    outside: np.ndarray
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        n = self.weights[0].shape[1]
+        vals = np.asarray(values, dtype=np.float64).reshape(-1, n, n, n)
+        out = np.zeros(self.outside.size, np.float64)
+        wa, wb, wc = self.weights
+        step = max(1, _APPLY_VALUES // n ** 3)
+        for s in range(0, self.rows.size, step):
+            sl = slice(s, s + step)
+            block = vals[self.elem[sl]]  # (m, nc, nb, na)
+            m = block.shape[0]
+            t = (block.reshape(m, n * n, n) @ wa[sl, :, None]).reshape(m, n, n)
+            out[self.rows[sl]] = ((t @ wb[sl, :, None])[..., 0] * wc[sl]).sum(axis=1)
+        return out.reshape(self.outside.shape).astype(np.float32)
+
+
+def volume_interpolator(xe: np.ndarray, ye: np.ndarray, ze: np.ndarray, gx: np.ndarray,
+                        gy: np.ndarray, gz: np.ndarray, tol: float = 1e-7,
+                        on_chunk: Callable[[int, int], None] | None = None
+                        ) -> VolumeInterpolator:
+    """Interpolator from nodal values on 3D spectral elements ``(nel, nc, nb, na)`` (GLL
+    nodes, ``a`` the fast index) to the grid ``gx`` x ``gy`` x ``gz``."""
+    n = np.shape(xe)[-1]
+    g, e, ref, outside = locate_on_elements((xe, ye, ze), (gx, gy, gz), tol, on_chunk)
+    w = tuple(lagrange(ref[:, a], n) for a in range(3))
+    return VolumeInterpolator(g, e, w, outside)  # type: ignore[arg-type]
+
+
+def _contract(a: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Contract the last axis of ``a`` ``(P, ..., n)`` with per-point ``f`` ``(P, n, k)``
+    -> ``(P, ..., k)``."""
+    # One matmul per point (not per row of a): far fewer, larger products.
+    out = a.reshape(a.shape[0], -1, a.shape[-1]) @ f
+    return out.reshape(*a.shape[:-1], f.shape[-1])
+
+
+def _tensor_eval(xe: np.ndarray, lag: Sequence[np.ndarray], dlag: Sequence[np.ndarray]
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Value ``(P, d)`` and Jacobian ``(P, d, d)`` (d/dr_i in the last axis) of the
+    isoparametric map of elements ``xe`` ``(P, d, n...)`` at reference points with Lagrange
+    values ``lag[i]``/derivatives ``dlag[i]`` ``(P, n)`` along axis i (fast first)."""
+    d = len(lag)
+    # Sum factorisation: contract the fast node axis first, carrying the undifferentiated
+    # part and one part per derivative taken so far.
+    both = _contract(xe, np.stack([lag[0], dlag[0]], axis=-1))  # (P, d, ..., 2)
+    parts = [both[..., 0], both[..., 1]]
+    for i in range(1, d):
+        both = _contract(parts[0], np.stack([lag[i], dlag[i]], axis=-1))
+        rest = [_contract(q, lag[i][..., None])[..., 0] for q in parts[1:]]
+        parts = [both[..., 0], *rest, both[..., 1]]
+    return parts[0], np.stack(parts[1:], axis=-1)
+
+
+def _solve_small(jac: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve ``jac @ x = rhs`` for stacks of 2x2 or 3x3 systems by Cramer's rule (a
+    singular system gives x = rhs)."""
+    if jac.shape[-1] == 2:
+        (a, b), (c, d) = jac[:, 0].T, jac[:, 1].T
+        det = a * d - b * c
+        x = np.stack([d * rhs[:, 0] - b * rhs[:, 1], a * rhs[:, 1] - c * rhs[:, 0]], axis=1)
+    else:
+        c0, c1, c2 = jac[:, :, 0], jac[:, :, 1], jac[:, :, 2]
+        rows = np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=1)
+        det = (c0 * rows[:, 0]).sum(axis=1)
+        x = (rows @ rhs[:, :, None])[..., 0]
+    bad = det == 0
+    x = x / np.where(bad, 1.0, det)[:, None]
+    x[bad] = rhs[bad]
+    return x
+
+
+def _locate(xe: np.ndarray, pts: np.ndarray, nodes: np.ndarray, size: np.ndarray, tol: float,
+            iters: int = 25) -> tuple[np.ndarray, np.ndarray]:
+    """Reference coordinates ``(P, d)`` of points ``pts`` ``(P, d)`` in elements ``xe``
+    ``(P, d, n...)`` by Newton iteration on the isoparametric map; ``ok`` where the point
+    lies in the element."""
+    npts, d = pts.shape
+    n = nodes.size
+    # Start from the nearest of (at most) 5 nodes per axis: Newton does the rest, and the
+    # distances to all n^d nodes would cost more than the iterations.
+    sub = np.unique(np.linspace(0, n - 1, min(n, 5)).round().astype(np.int64))
+    coarse = xe[(slice(None), slice(None), *np.ix_(*(sub,) * d))]
+    d2 = ((coarse - pts.reshape(npts, d, *(1,) * d)) ** 2).sum(axis=1).reshape(npts, -1)
+    near = np.unravel_index(np.argmin(d2, axis=1), (sub.size,) * d)[::-1]  # fast first
+    ref = np.stack([nodes[sub[k]] for k in near], axis=1)
+    active = np.arange(npts)
     for _ in range(iters):
-        xa_, ya_ = x[active], y[active]
-        la, dla = lagrange(r[active], na, deriv=True)
-        lb, dlb = lagrange(s[active], nb, deriv=True)
-        xa, ya = (xa_ @ la[:, :, None])[..., 0], (ya_ @ la[:, :, None])[..., 0]
-        xda, yda = (xa_ @ dla[:, :, None])[..., 0], (ya_ @ dla[:, :, None])[..., 0]
-        fx = (xa * lb).sum(1) - px[active]
-        fy = (ya * lb).sum(1) - py[active]
-        xr, yr = (xda * lb).sum(1), (yda * lb).sum(1)
-        xs, ys = (xa * dlb).sum(1), (ya * dlb).sum(1)
-        det = xr * ys - xs * yr
-        det = np.where(det == 0, 1e-300, det)
-        r_new = np.clip(r[active] - (ys * fx - xs * fy) / det, -1.5, 1.5)
-        s_new = np.clip(s[active] - (xr * fy - yr * fx) / det, -1.5, 1.5)
-        step = np.maximum(np.abs(r_new - r[active]), np.abs(s_new - s[active]))
-        r[active], s[active] = r_new, s_new
-        # Converged, or pinned far outside the element: stop iterating on it.
-        far = np.maximum(np.abs(r_new), np.abs(s_new)) >= 1.5
-        active = active[(step > 1e-14) & ~far]
+        # Gathering the active elements costs more than evaluating a few converged ones.
+        full = 2 * active.size >= npts
+        at = ref if full else ref[active]
+        lag, dlag = zip(*(lagrange(at[:, i], n, deriv=True) for i in range(d)), strict=True)
+        val, jac = _tensor_eval(xe if full else xe[active], lag, dlag)
+        if full:
+            val, jac = val[active], jac[active]
+        new = np.clip(ref[active] - _solve_small(jac, val - pts[active]), -1.5, 1.5)
+        moved = np.abs(new - ref[active]).max(axis=1)
+        ref[active] = new
+        # Converged (to rounding: float32 node coordinates leave a jitter of ~1e-13 that
+        # a tighter test would chase for every iteration), or pinned far outside the
+        # element: stop iterating on it.
+        far = np.abs(new).max(axis=1) >= 1.5
+        active = active[(moved > 1e-12) & ~far]
         if active.size == 0:
             break
-    la, lb = lagrange(r, na), lagrange(s, nb)
-    fx = ((x @ la[:, :, None])[..., 0] * lb).sum(1) - px
-    fy = ((y @ la[:, :, None])[..., 0] * lb).sum(1) - py
-    inside = (np.abs(r) <= 1 + tol) & (np.abs(s) <= 1 + tol)
-    ok = inside & (np.hypot(fx, fy) <= 1e-6 * size)
-    return r, s, ok
+    val = xe
+    for i in range(d):
+        val = _contract(val, lagrange(ref[:, i], n)[..., None])[..., 0]
+    miss = np.linalg.norm(val - pts, axis=1)
+    ok = (np.abs(ref) <= 1 + tol).all(axis=1) & (miss <= 1e-6 * size)
+    return ref, ok
 
 
 def scattered_interpolator(px: np.ndarray, py: np.ndarray, gx: np.ndarray, gy: np.ndarray,
