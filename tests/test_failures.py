@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from uavflow.envs.testing import paper_geometry_flow
+from uavflow.errors import UavflowError
 from uavflow.evaluate.failures import (
     exit_edges,
     failure_analysis,
@@ -95,3 +96,20 @@ def test_failure_figure(flow, tmp_path):
     path = render_failures(flow, [("PPO", t, failure_analysis(t, flow, 0.2))] * 2,
                            tmp_path / "failures.png")
     assert path.stat().st_size > 5000
+
+
+def test_cell_curves_average_seeds_and_band_them(tmp_path):
+    from uavflow.plots.training import _moving_mean, render_cell_curves
+
+    np.testing.assert_allclose(_moving_mean(np.array([1.0, 3.0, 5.0, 7.0]), 2),
+                               [1.0, 2.0, 4.0, 6.0])
+    steps = np.arange(1, 11) * 1000.0
+
+    def metrics(sr):
+        return {"env_steps": steps, "eval_success_rate": np.where(np.arange(10) % 2, sr, np.nan)}
+
+    cells = [("PPO", "ppo", [metrics(0.5), metrics(0.7)]), ("none yet", "td3", [])]
+    path = render_cell_curves(cells, tmp_path / "cells.png")
+    assert path.stat().st_size > 5000
+    with pytest.raises(UavflowError, match="no training-time evaluations"):
+        render_cell_curves([("x", "ppo", [metrics(np.nan)])], tmp_path / "none.png")

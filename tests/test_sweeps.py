@@ -612,6 +612,7 @@ def test_report_over_several_sweeps_pools_a_split_sweep(tiny_sweep, tmp_path):
     assert "## Selection and late-training drop" in md and "## Where the failures are" in md
     assert "| PPO [part_a + part_b] | 2 |" in md
     assert (out / "failures.png").stat().st_size > 5000
+    assert (out / "cells.png").stat().st_size > 5000 and "![SR per cell](cells.png)" in md
 
 
 def test_report_of_something_that_is_not_a_sweep(tmp_path):

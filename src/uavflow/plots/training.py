@@ -210,6 +210,53 @@ def render_compare(specs: Sequence[CurveSpec], path: str | os.PathLike[str],
     return save_figure(fig, path)
 
 
+#: The cell figure smooths each seed's training-time evaluation SR over this many evaluations
+#: (a 100-episode score has a standard error of up to 5 points).
+CELL_SMOOTH = 5
+
+
+def _moving_mean(x: np.ndarray, k: int) -> np.ndarray:
+    """Trailing mean over up to ``k`` values (the first ones over what there is)."""
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    n = np.arange(1, x.size + 1)
+    lo = np.maximum(n - k, 0)
+    return (c[n] - c[lo]) / (n - lo)
+
+
+def render_cell_curves(cells: Sequence[tuple[str, str, Sequence[Mapping[str, np.ndarray]]]],
+                       path: str | os.PathLike[str], title: str = "",
+                       smooth: int = CELL_SMOOTH) -> Path:
+    """Training-time evaluation SR against env steps, one line per (label, algo, seeds'
+    metrics) cell: the mean over seeds of each seed's trailing ``smooth``-evaluation mean,
+    and the band from the lowest to the highest seed. Seeds are aligned on the env steps of
+    their evaluations (the same schedule gives the same steps; others are interpolated)."""
+    shown = [(label, algo, [m for m in runs if np.isfinite(m["eval_success_rate"]).any()])
+             for label, algo, runs in cells]
+    shown = [c for c in shown if c[2]]
+    if not shown:
+        raise UavflowError("no training-time evaluations to draw")
+    fig, ax = plt.subplots(figsize=(8, 4.6), dpi=130, layout="constrained")
+    specs = [CurveSpec(label, algo, {}) for label, algo, _ in shown]
+    for (label, _algo, runs), (colour, ls) in zip(shown, _colours(specs), strict=True):
+        curves = []
+        for m in runs:
+            ok = np.isfinite(m["eval_success_rate"])
+            curves.append((m["env_steps"][ok], _moving_mean(100 * m["eval_success_rate"][ok],
+                                                           smooth)))
+        grid = min((c[0] for c in curves), key=lambda x: x[-1])  # up to the shortest seed
+        ys = np.stack([np.interp(grid, x, y) for x, y in curves])
+        ax.fill_between(grid, ys.min(0), ys.max(0), color=colour, alpha=0.15, lw=0)
+        ax.plot(grid, ys.mean(0), color=colour, ls=ls, lw=2,
+                label=f"{label} ({len(runs)} seed{'s' if len(runs) > 1 else ''})")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(f"training-time evaluation SR, %\n(mean of {smooth} evaluations)")
+    ax.set_ylim(-3, 103)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title(title or "mean over seeds; band: lowest to highest seed", fontsize=10)
+    return save_figure(fig, path)
+
+
 def _fmt_rate(r: Mapping[str, float]) -> str:
     return f"{100 * r['rate']:.1f}% [{100 * r['low']:.1f}, {100 * r['high']:.1f}]"
 

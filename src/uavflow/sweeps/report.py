@@ -471,7 +471,7 @@ def method_text(plan: EvalPlan, what: str) -> str:
 
 def markdown(title: str, plan: EvalPlan, cells: list[Cell], baselines: list[dict[str, Any]],
              figure: Path | None, commands: list[str], what: str,
-             failures: list[str] | None = None) -> str:
+             failures: list[str] | None = None, cell_figure: Path | None = None) -> str:
     """The whole report as markdown (the layout of ``benchmarks/results/paper_table.md``)."""
     rows = [r for c in cells for r in c.rows]
     lines = [
@@ -484,6 +484,10 @@ def markdown(title: str, plan: EvalPlan, cells: list[Cell], baselines: list[dict
         "", "Mean over seeds = the pooled rate of all seeds' episodes (equal episode "
         "counts); its interval counts episode noise only.", "",
     ]
+    if cell_figure is not None:
+        lines += [f"Training-time evaluation SR (100 episodes, seed 1000003) against env "
+                  f"steps, per cell: the mean over seeds, the band from the lowest to the "
+                  f"highest seed: ![SR per cell]({cell_figure.name})", ""]
     compared = comparisons_table(comparisons(cells))
     if compared:
         lines += [
@@ -505,6 +509,17 @@ def markdown(title: str, plan: EvalPlan, cells: list[Cell], baselines: list[dict
         lines += ["", f"Learning curves (uavflow compare): ![learning curves]({figure.name})"]
     lines += ["", "## Commands", "", "```", *commands, "```", ""]
     return "\n".join(lines)
+
+
+def cell_curves(cells: list[Cell], figure: Path) -> Path | None:
+    """Training-time evaluation SR against env steps per cell, with its seed band."""
+    from uavflow.plots.training import read_metrics, render_cell_curves
+
+    done = [(c.label, c.algo, [read_metrics(r["run"]) for r in c.rows]) for c in cells if c.rows]
+    try:
+        return render_cell_curves(done, figure)
+    except UavflowError:  # no evaluations yet
+        return None
 
 
 def curves(runs: list[Path], work_dir: Path, figure: Path, plan: EvalPlan) -> Path:
@@ -677,6 +692,7 @@ def sweep_report(sweep_dir: str | Path | list[str | Path], episodes: int = TEST_
                            f"first")
     baselines = baseline_results(runs, out / "baselines", plan, progress)
     fig = curves(runs, out / "compare", out / "curves.png", plan) if figure else None
+    cell_fig = cell_curves(cells, out / "cells.png") if figure else None
     _say(progress, "analysing the failures")
     analyses = failure_analyses(cells)
     fail_fig = None
@@ -689,7 +705,7 @@ def sweep_report(sweep_dir: str | Path | list[str | Path], episodes: int = TEST_
     commands = commands_of(runs, [" ".join(["uavflow", *sys.argv[1:]])])
     what = "each run's held-out (evaluation) flow record"
     text = markdown(title or f"Sweep {names}", plan, cells, baselines, fig, commands, what,
-                    failures_section(analyses, fail_fig))
+                    failures_section(analyses, fail_fig), cell_fig)
     document = {
         "sweep": names, "sweeps": [d["name"] for d in docs],
         "sweep_dir": str(folders[0]) if len(folders) == 1 else [str(f) for f in folders],
@@ -703,11 +719,12 @@ def sweep_report(sweep_dir: str | Path | list[str | Path], episodes: int = TEST_
         "failures": [{"label": c.label, **a} for c, _, a in analyses],
         "files": {"markdown": str(out / "report.md"), "json": str(out / "report.json"),
                   "figure": str(fig) if fig else None,
+                  "cells": str(cell_fig) if cell_fig else None,
                   "failures": str(fail_fig) if fail_fig else None},
     }
     atomic_write_text(out / "report.md", text)
     atomic_write_json(out / "report.json", document)
     table = "\n".join(main_table(cells, baselines))
-    files = [out / "report.md", out / "report.json", *([fig] if fig else []),
-             *([fail_fig] if fail_fig else [])]
+    files = [out / "report.md", out / "report.json",
+             *(f for f in (fig, cell_fig, fail_fig) if f is not None)]
     return SweepReport(document, text, table, files)
