@@ -5,12 +5,17 @@ episodes certainly feasible, certainly infeasible and undecided.
 
 The episodes are those of ``uavflow eval`` with the same ``--seed`` (default 0) and 100
 sub-envs, on the default env preset with the speed cap frozen from the built-in training
-record (as every built-in run flies). Prints a markdown table (``--out`` writes it too).
+record (as every built-in run flies). The reference is written to the cache that
+``uavflow eval --reference`` / ``--policy optimal`` read. With ``--run`` each run's
+``selected`` checkpoint is flown on the same episodes and its flights are added as one more
+guess (:func:`uavflow.reference.episodes.with_pilot`, timed apart). Prints a markdown table
+(``--out`` writes it too).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -23,12 +28,16 @@ from uavflow.evaluate import evaluate_baseline
 from uavflow.flow.dataset import open_flow
 from uavflow.reference.episodes import (
     CLASSES,
+    GUESSES,
+    SOLVER,
     assemble,
     baseline_guesses,
     cache_path,
     compare,
+    level_set_guess,
     lower_bounds,
     store,
+    with_pilot,
 )
 from uavflow.reference.trajopt import Episodes, upper_bounds
 
@@ -38,51 +47,60 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--iterations", type=int, default=100)
     ap.add_argument("--stride", type=int, default=2)
+    for f in dataclasses.fields(SOLVER):
+        ap.add_argument(f"--{f.name.replace('_', '-')}", type=type(getattr(SOLVER, f.name)),
+                        default=getattr(SOLVER, f.name), help=f"solver {f.name}")
     ap.add_argument("--run", type=Path, action="append", default=[],
-                    help="Also compare this run's selected checkpoint on the same episodes.")
+                    help="Also fly this run's selected checkpoint on the same episodes and "
+                         "add its flights as a guess.")
     ap.add_argument("--out", type=Path)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
+    solver = dataclasses.replace(SOLVER, **{f.name: getattr(a, f.name)
+                                            for f in dataclasses.fields(SOLVER)})
 
     base = evaluate_baseline("straight", episodes=a.episodes, seed=a.seed)
     flow = open_flow(base.meta["flow"]["path"])
     cfg = EnvConfig.model_validate(base.meta["env"])
     ep = Episodes.from_table(base.table)
     horizon = cfg.max_steps * EnvCore(1, flow, cfg).dt
+    sha = base.meta["flow"]["sha256"]
 
     t0 = time.perf_counter()
-    t_lower = lower_bounds(flow, cfg, ep, stride=a.stride, threads=a.threads)
+    t_lower, paths = lower_bounds(flow, cfg, ep, stride=a.stride, threads=a.threads)
     t_ls = time.perf_counter() - t0
     t0 = time.perf_counter()
-    guesses = baseline_guesses(flow, cfg, a.seed, a.episodes, 100, ep)
+    guesses = [*baseline_guesses(flow, cfg, a.seed, a.episodes, 100, ep),
+               level_set_guess(flow, cfg, ep, paths)]
     t_guess = time.perf_counter() - t0
     t0 = time.perf_counter()
-    up = upper_bounds(flow, cfg, ep, guesses, iterations=a.iterations)
+    up = upper_bounds(flow, cfg, ep, guesses, solver)
     t_opt = time.perf_counter() - t0
     ref = assemble(t_lower, up, horizon)
     cls = ref["class"]
-    path = cache_path(base.meta["flow"]["sha256"], cfg, ep, a.stride, a.iterations)
-    if path is not None:  # what `uavflow eval --policy optimal` and compare() then read
+    path = cache_path(sha, cfg, ep, a.stride, solver)
+    if path is not None:  # what `uavflow eval --reference` / `--policy optimal` then read
         store(path, ref)
 
     n = a.episodes
     fin = np.isfinite(up["t_upper"])
+    total = t_ls + t_guess + t_opt
+    won_by = {name: int(np.sum(up["guess"] == i)) for i, name in enumerate(GUESSES)}
     lines = [
         f"# Reference bounds on the built-in held-out record ({n} episodes, seed {a.seed})",
         "",
-        f"flow `{Path(base.meta['flow']['path']).name}` (sha256 "
-        f"{base.meta['flow']['sha256'][:12]}), horizon {horizon:.3f}, "
-        f"{a.threads} threads, level-set stride {a.stride}, {a.iterations} Adam iterations "
-        f"per guess, guesses: straight, planner",
+        f"flow `{Path(base.meta['flow']['path']).name}` (sha256 {sha[:12]}), horizon "
+        f"{horizon:.3f}, {a.threads} threads, level-set stride {a.stride}, solver "
+        f"{dataclasses.asdict(solver)}, guesses: {', '.join(GUESSES)}",
         "",
         "| part | total (s) | per episode (s) |",
         "|---|---|---|",
-        f"| lower bound (level set) | {t_ls:.1f} | {t_ls / n:.3f} |",
-        f"| guesses (two baselines flown) | {t_guess:.1f} | {t_guess / n:.4f} |",
+        f"| lower bound (level set + its paths) | {t_ls:.1f} | {t_ls / n:.3f} |",
+        f"| guesses (two baselines flown, level-set paths tracked) | {t_guess:.1f} | "
+        f"{t_guess / n:.4f} |",
         f"| upper bound (optimise + replay) | {t_opt:.1f} | {t_opt / n:.3f} |",
-        f"| both | {t_ls + t_guess + t_opt:.1f} | {(t_ls + t_guess + t_opt) / n:.3f} |",
+        f"| both | {total:.1f} | {total / n:.3f} |",
         "",
         "| class | episodes | fraction |",
         "|---|---|---|",
@@ -90,7 +108,8 @@ def main() -> None:
         "",
         f"T_lower: mean {np.mean(t_lower[np.isfinite(t_lower)]):.3f}; T_upper (feasible): "
         f"mean {np.mean(up['t_upper'][fin]):.3f}, median {np.median(up['t_upper'][fin]):.3f}; "
-        f"T_upper / T_lower median {np.median(up['t_upper'][fin] / t_lower[fin]):.2f}",
+        f"T_upper / T_lower median {np.median(up['t_upper'][fin] / t_lower[fin]):.2f}; "
+        f"fastest flight from each guess: {won_by}",
         f"baselines' own SR on these episodes: straight "
         f"{np.mean(base.table['outcome'] == 'success'):.3f}",
     ]
@@ -99,13 +118,20 @@ def main() -> None:
 
         res = evaluate_run(run, "selected", base.meta["flow"]["path"], a.episodes, a.seed)
         assert np.array_equal(Episodes.from_table(res.table).start, ep.start)
-        c = compare(ref, res.table)
+        t0 = time.perf_counter()
+        mine = with_pilot(ref, flow, cfg, ep, res.trajectories["action"], flow_sha256=sha,
+                          stride=a.stride, solver=solver)
+        t_pilot = time.perf_counter() - t0
         won = np.mean(res.table["outcome"] == "success")
-        r = c["t_rl_over_t_upper"]
-        lines += ["", f"run `{run.name}` (selected): SR {won:.3f}; classes with its successes "
-                  f"as proof {c['classes']}; failures by class {c['failures_by_class']}; "
-                  f"T_RL / T_upper (steps) on {r['n']} successes with a T_upper: mean "
-                  f"{r['mean']:.3f}, median {r['median']:.3f}"]
+        for label, r in (("pilot-free reference", ref), ("its flights as a guess", mine)):
+            c = compare(r, res.table)
+            q = c["t_rl_over_t_upper"]
+            lines += ["", f"run `{run.name}` (selected), {label}: SR {won:.3f}; classes with "
+                      f"its successes as proof {c['classes']}; failures by class "
+                      f"{c['failures_by_class']}; T_RL / T_upper (steps) on {q['n']} "
+                      f"successes with a T_upper: mean {q['mean']:.3f}, median "
+                      f"{q['median']:.3f}; T_upper median {c['t_upper']['median']:.3f}"]
+        lines += [f"(its flights as a guess: {t_pilot:.1f} s)"]
     text = "\n".join(lines) + "\n"
     print(text)
     if a.out:

@@ -8,7 +8,9 @@ import uavflow.reference.episodes as R
 from uavflow.envs.config import EnvConfig
 from uavflow.envs.testing import paper_geometry_flow
 from uavflow.evaluate import evaluate_baseline
-from uavflow.reference.trajopt import Episodes
+from uavflow.reference.trajopt import Episodes, Solver
+
+QUICK = Solver(iterations=10)
 
 
 def test_classify_uses_the_replay_and_the_horizon_margin():
@@ -26,7 +28,7 @@ def test_reference_is_cached_and_compared(tmp_path, monkeypatch):
     base = evaluate_baseline("planner", flow, cfg, episodes=n, seed=0, num_envs=n)
     ep = Episodes.from_table(base.table)
     ref = R.reference(flow, cfg, 0, n, n, ep, flow_sha256="abc", cache=tmp_path,
-                      iterations=10)
+                      solver=QUICK)
     assert len(list(tmp_path.glob("*.npz"))) == 1
     assert set(ref["class"]) <= set(R.CLASSES)
     assert np.all(ref["t_lower"] <= np.where(np.isfinite(ref["t_upper"]), ref["t_upper"],
@@ -38,7 +40,7 @@ def test_reference_is_cached_and_compared(tmp_path, monkeypatch):
     monkeypatch.setattr(R, "upper_bounds", boom)
     monkeypatch.setattr(R, "lower_bounds", boom)
     again = R.reference(flow, cfg, 0, n, n, ep, flow_sha256="abc", cache=tmp_path,
-                        iterations=10)
+                        solver=QUICK)
     for k in ref:
         assert np.array_equal(again[k], ref[k])
     # Another episode set is another key.
@@ -64,7 +66,7 @@ def test_optimal_policy_flies_the_certified_controls(monkeypatch):
     solve = R.reference
 
     def quick(*args, **kwargs):
-        refs.append(solve(*args, **{**kwargs, "iterations": 10}))
+        refs.append(solve(*args, **{**kwargs, "solver": QUICK}))
         return refs[-1]
 
     monkeypatch.setattr(R, "reference", quick)

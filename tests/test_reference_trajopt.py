@@ -11,7 +11,7 @@ from uavflow.envs.config import EnvConfig
 from uavflow.envs.core import EnvCore
 from uavflow.envs.testing import paper_geometry_flow
 from uavflow.evaluate import evaluate_baseline
-from uavflow.reference.trajopt import Episodes, TorchDynamics, replay, upper_bounds
+from uavflow.reference.trajopt import Episodes, Solver, TorchDynamics, replay, upper_bounds
 
 
 def _episodes(core: EnvCore) -> Episodes:
@@ -76,7 +76,7 @@ def test_still_air_matches_the_bang_bang_closed_form():
     # The continuous-time answer V/A + (D - r - V^2/2A)/V is 1.467; the env's cap at the
     # step's end lets each step overshoot the cap by A dt / 2 on average.
     assert 1.3 < exact < V / A + (D - r - V * V / (2 * A)) / V
-    out = upper_bounds(flow, cfg, ep, [np.zeros((1, 20, 2))], iterations=60)
+    out = upper_bounds(flow, cfg, ep, [np.zeros((1, 20, 2))], Solver(iterations=60))
     assert out["guess"][0] == 0
     assert abs(out["t_upper"][0] - exact) / exact < 0.01, (out["t_upper"], exact)
     k = int(out["steps_upper"][0])
@@ -92,7 +92,7 @@ def test_optimised_controls_replay_to_success_through_the_env():
     # The planner baseline's own flights (the same episodes: streams 0..n-1) as guesses.
     base = evaluate_baseline("planner", flow, cfg, episodes=n, seed=0, num_envs=n)
     assert np.allclose(Episodes.from_table(base.table).start, ep.start)
-    out = upper_bounds(flow, cfg, ep, [base.trajectories["action"]], iterations=25)
+    out = upper_bounds(flow, cfg, ep, [base.trajectories["action"]], Solver(iterations=25))
     ok = np.isfinite(out["t_upper"])
     won = base.table["outcome"] == "success"
     assert won.any() and np.all(ok[won])

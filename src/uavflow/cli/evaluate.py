@@ -91,6 +91,13 @@ def eval_cmd(
     out: Path | None = typer.Option(None, "--out", help="Output folder (default: runs/<id>/"
                                                         "eval, or runs/baselines)."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    reference: bool = typer.Option(
+        False, "--reference", help="Also set the flights against the optimal reference of "
+                                   "the same episodes: T_lower (level set), T_upper "
+                                   "(trajectory optimisation, the policy's own flights one of "
+                                   "its guesses), the episodes' classes, failures by class and "
+                                   "T_RL/T_upper. Cached per flow and episode set; the first "
+                                   "time costs minutes (about 1 s per episode on 2 cores)."),
 ) -> None:
     from uavflow.evaluate.evaluation import (
         baseline_env_config,
@@ -122,13 +129,44 @@ def eval_cmd(
         out_dir = out or run / "eval"
     paths = write_result(result, out_dir, name)
     doc = load_result(paths["json"])
+    ref = None
+    if reference:
+        from uavflow.reference.episodes import reference_summary
+
+        ref = reference_summary(result, pilot_guess=result.meta["pilot"]["kind"] == "policy")
     if json_out:
-        print_json({**doc, "paths": {k: str(v) for k, v in paths.items()}})
+        print_json({**doc, **({"reference": ref} if ref else {}),
+                    "paths": {k: str(v) for k, v in paths.items()}})
         return
     say(console, _summary_title(doc))
     console.print(_summary_table(doc))
+    if ref is not None:
+        say(console, "optimal reference of the same episodes (T in h/U∞, ratios in env steps)")
+        console.print(_reference_table(ref))
     say(err_console, f"wrote {paths['json']}, {paths['episodes'].name}, "
                      f"{paths['trajectories'].name}")
+
+
+def _reference_table(ref: dict[str, Any]) -> Table:
+    """The pilot against the reference (see uavflow.reference.episodes.reference_summary)."""
+    def counts(d: dict[str, int]) -> str:
+        return ", ".join(f"{k} {v}" for k, v in d.items())
+
+    def stat(d: dict[str, Any]) -> str:
+        return "-" if not d["n"] else f"mean {d['mean']:.3f}, median {d['median']:.3f} (n {d['n']})"
+
+    table = Table()
+    table.add_column("", style="bold cyan")
+    table.add_column("value", justify="right")
+    table.add_row("classes (the pilot's successes as proof)", counts(ref["classes"]))
+    table.add_row("classes, pilot-free reference", counts(ref["pilot_free"]["classes"]))
+    table.add_row("the pilot's failures by class", counts(ref["failures_by_class"]))
+    table.add_row("T_lower (level set)", stat(ref["t_lower"]))
+    table.add_row("T_upper (certified flights)", stat(ref["t_upper"]))
+    table.add_row("T_RL / T_upper, successes", stat(ref["t_rl_over_t_upper"]))
+    table.add_row("T_RL / T_upper, pilot-free T_upper",
+                  stat(ref["pilot_free"]["t_rl_over_t_upper"]))
+    return table
 
 
 def _default_checkpoint(run: Path) -> str:
@@ -158,14 +196,28 @@ def plot_cmd(
                                      help="Trajectories drawn in the overview figure."),
     animate: bool = typer.Option(True, "--animate/--no-animate", help="Write episode.gif."),
     out: Path | None = typer.Option(None, "--out", help="Folder (default: runs/<id>/plots)."),
+    reference: bool = typer.Option(
+        False, "--reference", help="Also draw the evaluation against the optimal reference: "
+                                   "the agent's paths beside the fastest certified ones, "
+                                   "T_RL/T_upper and the failures by class (computes the "
+                                   "reference when it is not cached: see eval --reference)."),
 ) -> None:
-    from uavflow.evaluate.report import plot_result, plot_run
+    from uavflow.evaluate.evaluation import open_run
+    from uavflow.evaluate.report import Written, ensure_evaluation, plot_result, plot_run
 
     if run.suffix == ".json" and run.is_file():
         folder = out or run.parent / f"{run.stem}-plots"
         written = plot_result(run, folder, animate, trajectories)
+        json_path = run
     else:
         written = plot_run(run, result, out, episodes, seed, animate, trajectories)
+        folder = out or run / "plots"
+        json_path = ensure_evaluation(open_run(run), result, episodes, seed)[0] if reference \
+            else None
+    if reference:
+        from uavflow.plots.reference import plot_reference
+
+        written += [Written(p, what) for p, what in plot_reference(json_path, folder)]
     for w in written:
         say(console, f"[green]{escape(str(w.path))}[/]  {escape(w.what)}", markup=True)
 

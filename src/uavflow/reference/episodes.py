@@ -7,25 +7,30 @@ For an evaluation's episodes (fixed by its flow record, env config, seed and sub
   its within-step overshoot) and by what the acceleration limit allows from the initial
   speed: a bound without turn-rate limits or the thrust's direction along the heading;
 - ``t_upper`` / ``steps_upper``: the fastest open-loop flight that the trajectory optimiser
-  (:mod:`uavflow.reference.trajopt`) found from the ``straight`` and ``planner`` baselines'
-  own flights of the same episodes, replayed successfully through the real env (inf / 0
-  without one);
+  (:mod:`uavflow.reference.trajopt`) found from the initial guesses :data:`GUESSES` (the
+  ``straight`` and ``planner`` baselines' own flights of the same episodes, and the
+  level-set vehicle's optimal path flown by the baselines' tracking controller), replayed
+  successfully through the real env (inf / 0 without one);
 - ``class``: ``feasible`` when such a replay succeeded, ``infeasible`` when the front cannot
   reach the target within the horizon (with the margin :data:`LOWER_MARGIN` for the scheme's
   error, which overestimates arrival times by at most ~1 % in the tests), else
   ``undecided``.
 
-The reference does not depend on the pilot being evaluated, so it is cached once per
-(flow record sha256, env config, episode set) under ``<uavflow cache>/reference/``.
-:func:`compare` adds the pilot: its successes certify their episodes feasible too (the env
-is deterministic), and T_RL / T_upper is reported in env steps (both flights end on the
-step whose segment enters the target disc).
+This reference does not depend on the pilot being evaluated, so it is cached once per
+(flow record sha256, env config, episode set, solver settings) under
+``<uavflow cache>/reference/``. :func:`with_pilot` adds a pilot's own flights as one more
+guess (cached per pilot by the sha256 of its actions), and :func:`compare` /
+:func:`reference_summary` set the pilot against both: its successes certify their episodes
+feasible too (the env is deterministic), and T_RL / T_upper is reported in env steps (both
+flights end on the step whose segment enters the target disc).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -36,13 +41,17 @@ from uavflow.envs.core import EnvCore
 from uavflow.errors import UavflowError
 from uavflow.flow.dataset import FlowField
 from uavflow.io import atomic_path
-from uavflow.reference.level_set import reach_times
-from uavflow.reference.trajopt import Episodes, upper_bounds
+from uavflow.reference.level_set import optimal_paths
+from uavflow.reference.trajopt import Episodes, Solver, track_paths, upper_bounds
 
 CLASSES = ("feasible", "infeasible", "undecided")
 #: Relative margin on the horizon before the level-set time counts as infeasible.
 LOWER_MARGIN = 0.05
-GUESSES = ("straight", "planner")
+GUESSES = ("straight", "planner", "level_set")
+#: The optimiser's settings for the reference (measured in the README's section).
+SOLVER = Solver()
+#: Episodes per level-set batch (bounds the memory of the arrival-time fields).
+LEVEL_SET_CHUNK = 200
 
 
 def episode_key(flow_sha256: str, config: EnvConfig, ep: Episodes, solver: dict[str, Any]
@@ -59,8 +68,9 @@ def episode_key(flow_sha256: str, config: EnvConfig, ep: Episodes, solver: dict[
 
 
 def lower_bounds(flow: FlowField, config: EnvConfig, ep: Episodes, *, stride: int = 2,
-                 threads: int | None = None) -> np.ndarray:
-    """The level-set arrival time of each episode (inf beyond the horizon).
+                 threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The level-set arrival time of each episode (inf beyond the horizon), and the
+    level-set vehicle's optimal path (E, M, 2), sampled every half env step.
 
     The env caps the speed at the end of each RK4 step, so within a step of length h it may
     exceed the cap by up to ``accel_max * h``; and from the start its own speed is at most
@@ -68,11 +78,30 @@ def lower_bounds(flow: FlowField, config: EnvConfig, ep: Episodes, *, stride: in
     core = EnvCore(1, flow, config)
     horizon = config.max_steps * core.dt
     h = core.dt / config.substeps
-    return reach_times(flow, ep.start, ep.target, core.speed_cap + config.accel_max * h,
-                       horizon * (1 + LOWER_MARGIN), t0=core.times[ep.frame],
-                       radius=config.target_radius, time_mode=core.time_mode, stride=stride,
-                       accel=config.accel_max, initial_speed=config.initial_speed,
-                       threads=threads)
+    t_lower, paths = [], []
+    for lo in range(0, len(ep), LEVEL_SET_CHUNK):
+        part = ep.take(np.arange(lo, min(lo + LEVEL_SET_CHUNK, len(ep))))
+        t, p = optimal_paths(flow, part.start, part.target,
+                             core.speed_cap + config.accel_max * h,
+                             horizon * (1 + LOWER_MARGIN), step=path_step(core),
+                             t0=core.times[part.frame], radius=config.target_radius,
+                             time_mode=core.time_mode, stride=stride,
+                             accel=config.accel_max, initial_speed=config.initial_speed,
+                             threads=threads)
+        t_lower.append(t)
+        paths.append(p)
+    M = max(p.shape[1] for p in paths)
+    padded = np.full((len(ep), M, 2), np.nan)
+    lo = 0
+    for p in paths:
+        padded[lo:lo + p.shape[0], :p.shape[1]] = p
+        lo += p.shape[0]
+    return np.concatenate(t_lower), padded
+
+
+def path_step(core: EnvCore) -> float:
+    """Sampling interval of the level-set paths: half an env step."""
+    return 0.5 * core.dt
 
 
 def classify(t_lower: np.ndarray, t_upper: np.ndarray, horizon: float) -> np.ndarray:
@@ -83,11 +112,12 @@ def classify(t_lower: np.ndarray, t_upper: np.ndarray, horizon: float) -> np.nda
 
 def baseline_guesses(flow: FlowField, config: EnvConfig, seed: int, episodes: int,
                      num_envs: int, ep: Episodes) -> list[np.ndarray]:
-    """The baselines' actions on the same episodes (checked to be the same draws)."""
+    """The ``straight`` and ``planner`` baselines' actions on the same episodes (checked to
+    be the same draws)."""
     from uavflow.evaluate.evaluation import evaluate_baseline
 
     out = []
-    for name in GUESSES:
+    for name in ("straight", "planner"):
         res = evaluate_baseline(name, flow, config, episodes, seed, num_envs)
         mine = Episodes.from_table(res.table)
         if not (np.array_equal(mine.start, ep.start) and np.array_equal(mine.frame, ep.frame)):
@@ -96,38 +126,80 @@ def baseline_guesses(flow: FlowField, config: EnvConfig, seed: int, episodes: in
     return out
 
 
+def level_set_guess(flow: FlowField, config: EnvConfig, ep: Episodes, paths: np.ndarray
+                    ) -> np.ndarray:
+    """The level-set paths of :func:`lower_bounds` flown through the env: the controls."""
+    return track_paths(flow, config, ep, paths, path_step(EnvCore(1, flow, config)))
+
+
 def reference(flow: FlowField, config: EnvConfig, seed: int, episodes: int, num_envs: int,
               ep: Episodes, *, flow_sha256: str | None = None,
-              cache: Path | None | bool = True, stride: int = 2, iterations: int = 100,
+              cache: Path | None | bool = True, stride: int = 2, solver: Solver | None = None,
               threads: int | None = None) -> dict[str, np.ndarray]:
-    """Both bounds and the class of each episode (see the module doc), cached."""
-    path = cache_path(flow_sha256, config, ep, stride, iterations, cache)
+    """Both bounds and the class of each episode (see the module doc), cached; ``solver``
+    defaults to :data:`SOLVER`."""
+    solver = solver or SOLVER
+    path = cache_path(flow_sha256, config, ep, stride, solver, cache)
     if path is not None and path.is_file():
-        with np.load(path) as d:
-            return {k: d[k] for k in d.files}
-    core = EnvCore(1, flow, config)
-    horizon = config.max_steps * core.dt
-    t_lower = lower_bounds(flow, config, ep, stride=stride, threads=threads)
-    guesses = baseline_guesses(flow, config, seed, episodes, num_envs, ep)
-    up = upper_bounds(flow, config, ep, guesses, iterations=iterations)
+        return load(path)
+    horizon = config.max_steps * EnvCore(1, flow, config).dt
+    t_lower, paths = lower_bounds(flow, config, ep, stride=stride, threads=threads)
+    guesses = [*baseline_guesses(flow, config, seed, episodes, num_envs, ep),
+               level_set_guess(flow, config, ep, paths)]
+    up = upper_bounds(flow, config, ep, guesses, solver)
     out = assemble(t_lower, up, horizon)
     if path is not None:
         store(path, out)
     return out
 
 
+def with_pilot(ref: dict[str, np.ndarray], flow: FlowField, config: EnvConfig, ep: Episodes,
+               actions: np.ndarray, *, flow_sha256: str | None = None,
+               cache: Path | None | bool = True, stride: int = 2, solver: Solver | None = None
+               ) -> dict[str, np.ndarray]:
+    """``ref`` with a pilot's own flights (its actions (E, N, 2), NaN after each episode's
+    end) as one more guess, optimised and replayed like the others; ``guess`` is then
+    ``len(GUESSES)`` where it won. Cached per (reference, sha256 of the actions)."""
+    solver = solver or SOLVER
+    actions = np.asarray(actions, np.float32)
+    digest = hashlib.sha256(np.ascontiguousarray(actions).tobytes()).hexdigest()[:16]
+    path = cache_path(flow_sha256, config, ep, stride, solver, cache, pilot=digest)
+    if path is not None and path.is_file():
+        return load(path)
+    horizon = config.max_steps * EnvCore(1, flow, config).dt
+    up = upper_bounds(flow, config, ep, [actions], solver)
+    win = np.isfinite(up["t_upper"]) & (up["t_upper"] < ref["t_upper"])
+    merged = {"t_upper": np.where(win, up["t_upper"], ref["t_upper"]),
+              "steps_upper": np.where(win, up["steps_upper"], ref["steps_upper"]),
+              "controls": np.where(win[:, None, None], up["controls"], ref["controls"]),
+              "guess": np.where(win, len(GUESSES), ref["guess"])}
+    out = assemble(ref["t_lower"], merged, horizon)
+    if path is not None:
+        store(path, out)
+    return out
+
+
 def cache_path(flow_sha256: str | None, config: EnvConfig, ep: Episodes, stride: int,
-               iterations: int, cache: Path | None | bool = True) -> Path | None:
-    """Where the reference of these episodes is cached (None: not cached)."""
+               solver: Solver | None = None, cache: Path | None | bool = True,
+               pilot: str | None = None) -> Path | None:
+    """Where the reference of these episodes is cached (None: not cached); ``pilot``: the
+    digest of a pilot's actions added as a guess."""
+    solver = solver or SOLVER
     if not cache or not flow_sha256:
         return None
     if cache is True:
         from uavflow.flow.builtin import cache_dir
 
         cache = cache_dir() / "reference"
-    solver = {"stride": stride, "iterations": iterations, "guesses": list(GUESSES),
-              "version": 2}
-    return Path(cache) / f"{episode_key(flow_sha256, config, ep, solver)}.npz"
+    settings = {"stride": stride, **dataclasses.asdict(solver), "guesses": list(GUESSES),
+                "version": 3, **({"pilot": pilot} if pilot else {})}
+    return Path(cache) / f"{episode_key(flow_sha256, config, ep, settings)}.npz"
+
+
+def load(path: Path) -> dict[str, np.ndarray]:
+    """A cached reference."""
+    with np.load(path) as d:
+        return {k: d[k] for k in d.files}
 
 
 def store(path: Path, ref: dict[str, np.ndarray]) -> None:
@@ -145,26 +217,97 @@ def assemble(t_lower: np.ndarray, up: dict[str, np.ndarray], horizon: float
             "controls": up["controls"].astype(np.float32), "guess": up["guess"]}
 
 
+def _stats(x: np.ndarray) -> dict[str, Any]:
+    x = x[np.isfinite(x)]
+    return {"n": int(x.size), "mean": float(x.mean()) if x.size else float("nan"),
+            "median": float(np.median(x)) if x.size else float("nan")}
+
+
 def compare(ref: dict[str, np.ndarray], table: dict[str, np.ndarray]) -> dict[str, Any]:
     """The pilot's episodes against the reference: the class with its own successes
     counted as proof, failures split by class, and T_RL / T_upper (env steps) on the
     successes whose episode has a T_upper."""
     won = np.asarray(table["outcome"]) == "success"
     cls = np.where(won, "feasible", ref["class"])
-    n = cls.size
     has = won & (ref["steps_upper"] > 0)
     ratio = np.asarray(table["steps"])[has] / ref["steps_upper"][has]
-    fails = {c: int(np.sum(~won & (cls == c))) for c in CLASSES}
     return {
-        "episodes": n,
+        "episodes": int(cls.size),
         "classes": {c: int(np.sum(cls == c)) for c in CLASSES},
         "reference_classes": {c: int(np.sum(ref["class"] == c)) for c in CLASSES},
-        "failures_by_class": fails,
-        "t_rl_over_t_upper": {"n": int(has.sum()),
-                              "mean": float(ratio.mean()) if ratio.size else float("nan"),
-                              "median": float(np.median(ratio)) if ratio.size else float("nan")},
-        "t_lower_mean": float(np.mean(ref["t_lower"][np.isfinite(ref["t_lower"])])),
+        "failures_by_class": {c: int(np.sum(~won & (cls == c))) for c in CLASSES},
+        "t_rl_over_t_upper": _stats(ratio),
+        "t_lower": _stats(ref["t_lower"]),
+        "t_upper": _stats(ref["t_upper"]),
     }
+
+
+def _result_parts(result: Any) -> tuple[dict[str, Any], Episodes, dict[str, np.ndarray],
+                                         np.ndarray]:
+    """(meta, episodes, outcome/steps table, actions) of an EvalResult or a result JSON."""
+    if isinstance(result, str | os.PathLike):
+        from uavflow.evaluate.evaluation import load_result, load_trajectories
+
+        meta, traj = load_result(result), load_trajectories(result)
+        ep = Episodes(np.asarray(traj["position"][:, 0, :2], float),
+                      np.asarray(traj["target"][:, :2], float),
+                      np.asarray(traj["heading"][:, 0], float),
+                      np.asarray(traj["start_frame"], np.int64))
+        table = {"outcome": np.asarray(traj["outcome"], str),
+                 "steps": np.asarray(traj["length"], np.int64)}
+        return meta, ep, table, traj["action"]
+    return (result.meta, Episodes.from_table(result.table),
+            {"outcome": result.table["outcome"], "steps": result.table["steps"]},
+            result.trajectories["action"])
+
+
+def episode_reference(result: Any, *, pilot_guess: bool = True,
+                      cache: Path | None | bool = True, stride: int = 2,
+                      solver: Solver | None = None, threads: int | None = None
+                      ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], Episodes]:
+    """The reference of an evaluation's episodes (an :class:`EvalResult` or the path of a
+    result's JSON), without and with the pilot's own flights as a guess (the second is the
+    first when ``pilot_guess`` is False), and the episodes."""
+    solver = solver or SOLVER
+    from uavflow.flow.dataset import open_flow
+    from uavflow.io import sha256_file
+
+    meta, ep, _, actions = _result_parts(result)
+    if "start_volume" in meta["env"]:
+        raise UavflowError("the reference bounds the 2D urban env only")
+    if not meta["flow"]["path"]:
+        raise UavflowError("the evaluation's flow has no file: its reference cannot be keyed")
+    flow = open_flow(meta["flow"]["path"])
+    sha = meta["flow"].get("sha256") or sha256_file(flow.path)
+    if flow.path is not None and sha256_file(flow.path) != sha:
+        raise UavflowError(f"flow {flow.path} changed since the evaluation (sha256 mismatch)")
+    config = EnvConfig.model_validate(meta["env"])
+    kw = {"flow_sha256": sha, "cache": cache, "stride": stride, "solver": solver}
+    base = reference(flow, config, meta["seed"], meta["episodes"], meta["num_envs"], ep,
+                     threads=threads, **kw)
+    mine = with_pilot(base, flow, config, ep, actions, **kw) if pilot_guess else base
+    return base, mine, ep
+
+
+def reference_summary(result: Any, *, pilot_guess: bool = True,
+                      cache: Path | None | bool = True, stride: int = 2,
+                      solver: Solver | None = None, threads: int | None = None) -> dict[str, Any]:
+    """The pilot of an evaluation (an :class:`EvalResult` or a result JSON path) against the
+    reference of its episodes, as a plain JSON-ready dict: :func:`compare` against the
+    reference with the pilot's flights as a guess (the tightest T_upper known), and under
+    ``"pilot_free"`` against the one without (the same for every pilot on these episodes).
+    """
+    solver = solver or SOLVER
+    base, mine, _ = episode_reference(result, pilot_guess=pilot_guess, cache=cache,
+                                      stride=stride, solver=solver, threads=threads)
+    _, _, table, _ = _result_parts(result)
+    out = compare(mine, table)
+    free = compare(base, table)
+    out["pilot_free"] = {k: free[k] for k in ("classes", "failures_by_class",
+                                              "t_rl_over_t_upper", "t_upper")}
+    out["guesses"] = [*GUESSES, *(["pilot"] if pilot_guess else [])]
+    out["solver"] = {"stride": stride, **dataclasses.asdict(solver)}
+    return out
 
 
 class OptimalPilot:
@@ -218,3 +361,20 @@ def optimal_pilot(flow: FlowField, config: EnvConfig, episodes: int, seed: int,
     sha = sha256_file(flow.path) if flow.path is not None else None
     ref = reference(flow, config, seed, episodes, num_envs, ep, flow_sha256=sha, **kwargs)
     return OptimalPilot(ref["controls"]), ref
+
+
+def flown_positions(flow: FlowField, config: EnvConfig, ep: Episodes,
+                    ref: dict[str, np.ndarray]) -> np.ndarray:
+    """Positions (E, N + 1, 2) of the reference's certified flights (the torch twin of the
+    env's step), NaN after each entry step and for episodes without one."""
+    import torch
+
+    from uavflow.reference.trajopt import TorchDynamics
+
+    with torch.no_grad():
+        pos = TorchDynamics(flow, config).rollout(
+            ep, torch.from_numpy(np.asarray(ref["controls"], np.float64))).numpy()
+    k = np.asarray(ref["steps_upper"])
+    pos[np.arange(pos.shape[1])[None, :] > k[:, None]] = np.nan
+    pos[k == 0] = np.nan
+    return pos

@@ -368,3 +368,115 @@ def reach_times(flow: FlowField, starts: np.ndarray, targets: np.ndarray, speed:
     finally:
         numba.set_num_threads(prev)
     return (out, fields) if return_fields else out
+
+
+def _gradient(field: np.ndarray, h: float, axis: int) -> np.ndarray:
+    """d(field)/d(axis) of arrival-time fields (P, ny, nx): central where both neighbours
+    were reached, one-sided where one was, 0 where neither (inf marks unreached nodes)."""
+    f = np.moveaxis(field, axis, -1)
+    g = np.zeros_like(f)
+    c, lo, hi = f[..., 1:-1], f[..., :-2], f[..., 2:]
+    ok_lo, ok_hi, ok_c = np.isfinite(lo), np.isfinite(hi), np.isfinite(c)
+    with np.errstate(invalid="ignore"):
+        g[..., 1:-1] = np.where(ok_lo & ok_hi, (hi - lo) / (2 * h),
+                                np.where(ok_hi & ok_c, (hi - c) / h,
+                                         np.where(ok_lo & ok_c, (c - lo) / h, 0.0)))
+        g[..., 0] = np.where(np.isfinite(f[..., 0]) & np.isfinite(f[..., 1]),
+                             (f[..., 1] - f[..., 0]) / h, 0.0)
+        g[..., -1] = np.where(np.isfinite(f[..., -1]) & np.isfinite(f[..., -2]),
+                              (f[..., -1] - f[..., -2]) / h, 0.0)
+    return np.moveaxis(g, -1, axis)
+
+
+def _interp(fields: np.ndarray, x0: float, y0: float, dx: float, dy: float, x: np.ndarray,
+            y: np.ndarray) -> np.ndarray:
+    """Bilinear value of each field (P, ny, nx) at its own point (x[p], y[p])."""
+    P, ny, nx = fields.shape
+    s = np.clip((x - x0) / dx, 0.0, nx - 1.0)
+    r = np.clip((y - y0) / dy, 0.0, ny - 1.0)
+    i = np.minimum(s.astype(np.int64), nx - 2)
+    j = np.minimum(r.astype(np.int64), ny - 2)
+    fx, fy = s - i, r - j
+    p = np.arange(P)
+    lo = fields[p, j, i] + (fields[p, j, i + 1] - fields[p, j, i]) * fx
+    hi = fields[p, j + 1, i] + (fields[p, j + 1, i + 1] - fields[p, j + 1, i]) * fx
+    return lo + (hi - lo) * fy
+
+
+def optimal_paths(flow: FlowField, starts: np.ndarray, targets: np.ndarray, speed: float,
+                  t_max: float, *, step: float, t0: np.ndarray | float = 0.0,
+                  radius: float = 0.0, time_mode: str = "clamp", stride: int = 1,
+                  accel: float | None = None, initial_speed: float = 0.0,
+                  threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The time-optimal paths of the level-set vehicle (see :func:`reach_times`), sampled
+    every ``step`` from each start: arrival times (P,) and positions (P, M, 2), NaN after
+    the arrival and for targets not reached.
+
+    A path is traced backward from the first point of the target circle that the front
+    reached: the vehicle flies along the normal of the front, so going back in time
+    ``x' = -(u(x, t) + F(t) grad T / |grad T|)``, T the arrival-time field. The O(dx) drift of
+    the traced path from the start is spread linearly in time along it, so that it begins
+    exactly at the start."""
+    from uavflow.flow.sampler import FlowSampler
+
+    A = np.atleast_2d(np.asarray(starts, np.float64))
+    B = np.atleast_2d(np.asarray(targets, np.float64))
+    T, fields = reach_times(flow, A, B, speed, t_max, t0=t0, radius=radius,
+                            time_mode=time_mode, stride=stride, accel=accel,
+                            initial_speed=initial_speed, threads=threads, return_fields=True)
+    grid = coarsened(flow, stride) if stride > 1 else flow
+    x0, y0, dx, dy = grid.x[0], grid.y[0], grid.dx, grid.dy
+    gx, gy = _gradient(fields, dx, 2), _gradient(fields, dy, 1)
+    P = A.shape[0]
+    t0s = np.broadcast_to(np.asarray(t0, np.float64), (P,))
+    ok = np.isfinite(T)
+    M = int(math.floor(np.max(T[ok]) / step)) + 2 if ok.any() else 1
+    paths = np.full((P, M, 2), np.nan)
+    if not ok.any():
+        return T, paths
+    # The entry point: the front stops when it first touches the target circle, so the
+    # reached nodes nearest the target's centre (within a cell of the nearest) lie about
+    # that point; their centroid's projection on the circle (the centre itself for a point
+    # target).
+    X, Y = np.meshgrid(grid.x, grid.y)
+    d = np.where(np.isfinite(fields),
+                 np.hypot(X[None] - B[:, 0, None, None], Y[None] - B[:, 1, None, None]), np.inf)
+    band = d <= d.reshape(P, -1).min(1)[:, None, None] + max(dx, dy)
+    cnt = np.maximum(band.sum((1, 2)), 1)
+    ox = np.where(band, X[None], 0.0).sum((1, 2)) / cnt - B[:, 0]
+    oy = np.where(band, Y[None], 0.0).sum((1, 2)) / cnt - B[:, 1]
+    on = np.maximum(np.hypot(ox, oy), 1e-12)
+    x, y = B[:, 0] + radius * ox / on, B[:, 1] + radius * oy / on
+    sampler = FlowSampler(flow, time_mode)
+    speed_of = (lambda t: np.full_like(t, speed)) if accel is None or accel <= 0 else (
+        lambda t: np.minimum(speed, initial_speed + accel * np.maximum(t, 0.0)))
+    Tf = np.where(ok, T, 0.0)
+    # Backward from the arrival, in steps that land on the sampling times j * step.
+    j = np.floor(Tf / step).astype(np.int64)
+    last = np.minimum(j + 1, M - 1)
+    paths[ok, last[ok]] = np.stack([x, y], 1)[ok]
+    t = Tf.copy()
+    while True:
+        live = ok & (j >= 0)
+        if not live.any():
+            break
+        h = np.where(live, t - np.maximum(j, 0) * step, 0.0)  # to the sample before t
+        u, v = sampler.velocity(x, y, t0s + t)
+        g1, g2 = _interp(gx, x0, y0, dx, dy, x, y), _interp(gy, x0, y0, dx, dy, x, y)
+        norm = np.hypot(g1, g2)
+        # Where the field has no gradient (next to the start), head back to the start.
+        bx, by = A[:, 0] - x, A[:, 1] - y
+        bn = np.maximum(np.hypot(bx, by), 1e-12)
+        big = norm > 1e-9
+        nx_ = np.where(big, g1 / np.maximum(norm, 1e-12), -bx / bn)
+        ny_ = np.where(big, g2 / np.maximum(norm, 1e-12), -by / bn)
+        F = speed_of(t)
+        x, y, t = x - h * (u + F * nx_), y - h * (v + F * ny_), t - h
+        w = np.flatnonzero(live)
+        paths[w, j[w]] = np.stack([x[w], y[w]], 1)
+        j = j - 1
+    # Spread the drift from the start linearly along the path.
+    drift = A - paths[:, 0]
+    frac = 1.0 - np.arange(M)[None, :] * step / np.maximum(Tf, 1e-12)[:, None]
+    paths += np.clip(frac, 0.0, 1.0)[..., None] * np.where(ok[:, None], drift, 0.0)[:, None]
+    return T, paths

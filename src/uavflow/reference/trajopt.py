@@ -225,23 +225,52 @@ class Optimised:
     time: np.ndarray
 
 
-def optimise_controls(dyn: TorchDynamics, ep: Episodes, guess: np.ndarray, *,
-                      iterations: int = 100, lr: float = 0.3, margin: float = 0.02,
-                      weight: float = 200.0, arrive_margin: float = 0.01) -> Optimised:
+@dataclass(frozen=True)
+class Solver:
+    """Settings of :func:`optimise_controls` (all of them enter the reference's cache key).
+
+    Adam at step size ``lr`` decaying to ``lr_final`` (cosine) over ``iterations``; the
+    clearance penalty's weight rises geometrically from ``weight`` to ``weight_final``
+    (a continuation: early iterates may graze a building on the way to a shorter route,
+    later ones are pushed out)."""
+
+    iterations: int = 100
+    lr: float = 0.3
+    lr_final: float = 0.3
+    weight: float = 200.0
+    weight_final: float = 200.0
+    margin: float = 0.02
+    arrive_margin: float = 0.01
+    #: A flight that misses scores its closest approach (``closest``) or its end (``end``).
+    miss: str = "end"
+    #: Weight of the time-integrated distance to the target up to arrival (a shaping term
+    #: toward flights that close in early; the best valid iterate is still chosen on time).
+    shaping: float = 0.0
+
+    def schedule(self, i: int) -> tuple[float, float]:
+        """Step size and penalty weight at iteration ``i``."""
+        f = i / max(self.iterations, 1)
+        lr = self.lr_final + 0.5 * (self.lr - self.lr_final) * (1.0 + math.cos(math.pi * f))
+        return lr, self.weight * (self.weight_final / self.weight) ** f
+
+
+def optimise_controls(dyn: TorchDynamics, ep: Episodes, guess: np.ndarray,
+                      solver: Solver = Solver()) -> Optimised:
     """Minimise the arrival time of each episode from the initial controls ``guess``
     (B, N, 2) in env units (see the module doc)."""
     B, N = guess.shape[0], guess.shape[1]
     scale = torch.tensor([dyn.amax, dyn.wmax], dtype=torch.float64)
     g = torch.as_tensor(np.nan_to_num(guess), dtype=torch.float64) / scale
     z = torch.atanh(g.clamp(-0.995, 0.995)).requires_grad_(True)
-    opt = torch.optim.Adam([z], lr=lr)
+    opt = torch.optim.Adam([z], lr=solver.lr)
     target = torch.as_tensor(ep.target, dtype=torch.float64)[:, None, :]
-    r_in = dyn.radius * (1.0 - arrive_margin)
+    r_in = dyn.radius * (1.0 - solver.arrive_margin)
     steps = torch.arange(1, N + 1, dtype=torch.float64)
     best_t = np.full(B, np.inf)
     best_u = np.zeros((B, N, 2))
     horizon = N * dyn.dt
-    for _ in range(iterations + 1):
+    for it in range(solver.iterations + 1):
+        lr, weight = solver.schedule(it)
         u = torch.tanh(z) * scale
         pos = dyn.rollout(ep, u)
         p0, p1 = pos[:, :-1], pos[:, 1:]
@@ -251,22 +280,83 @@ def optimise_controls(dyn: TorchDynamics, ep: Episodes, guess: np.ndarray, *,
         k_star = torch.where(arrived, hit.double().argmax(1), torch.full((B,), N - 1)).long()
         before = steps[None] <= (k_star[:, None] + 1)  # segments up to and with arrival
         psi = torch.minimum(dyn.clearance(p1), dyn.clearance(0.5 * (p0 + p1)))
-        pen = (torch.relu(margin - psi) ** 2 * before).sum(1)
+        pen = (torch.relu(solver.margin - psi) ** 2 * before).sum(1)
         rows = torch.arange(B)
         t_entry = (k_star.double() + s_in[rows, k_star]) * dyn.dt
-        d_end = torch.linalg.vector_norm(p1[:, -1] - target[:, 0], dim=-1)
-        cost = torch.where(arrived, t_entry, horizon + d_end / dyn.cap) + weight * pen
+        dist = torch.linalg.vector_norm(p1 - target, dim=-1)  # (B, N)
+        d_miss = dist.min(1).values if solver.miss == "closest" else dist[:, -1]
+        cost = torch.where(arrived, t_entry, horizon + d_miss / dyn.cap) + weight * pen
+        if solver.shaping:
+            cost = cost + solver.shaping * dyn.dt / dyn.cap * (dist * before).sum(1)
         with torch.no_grad():
             ok = (arrived & ((psi > 0) | ~before).all(1)).numpy()
             better = ok & (t_entry.numpy() < best_t)
             best_t[better] = t_entry.numpy()[better]
             best_u[better] = u.detach().numpy()[better]
-        if _ == iterations:
+        if it == solver.iterations:
             break
+        for group in opt.param_groups:
+            group["lr"] = lr
         opt.zero_grad()
         cost.sum().backward()
         opt.step()
     return Optimised(best_u, np.isfinite(best_t), best_t)
+
+
+def track_paths(flow: FlowField, config: EnvConfig, ep: Episodes, paths: np.ndarray,
+                step: float, lookahead: float = 0.5) -> np.ndarray:
+    """Controls (E, N, 2) that fly timed paths (E, M, 2) (sampled every ``step`` from each
+    start, NaN after their end) through the real env: the baselines' tracking controller
+    aims at the path point ``lookahead`` ahead of the nearest one and asks for the ground
+    velocity that reaches it in the path's own time, air speed at most the cap."""
+    from uavflow.evaluate.baselines import TrackingController
+    from uavflow.evaluate.pilots import FlightState
+    from uavflow.flow.sampler import FlowSampler
+
+    E, N = len(ep), config.max_steps
+    core = EnvCore(E, flow, config)
+    core.reset(np.ones(E, bool), list(range(E)),
+               {"start": ep.start, "target": ep.target, "heading": ep.heading,
+                "frame": ep.frame})
+    control = TrackingController(config.accel_max, config.angular_accel_max, core.dt)
+    sampler = FlowSampler(flow, core.time_mode)
+    M = paths.shape[1]
+    count = np.sum(np.isfinite(paths[..., 0]), axis=1)
+    pts = paths.copy()
+    rows = np.arange(E)
+    has = count > 0
+    last = np.maximum(count - 1, 0)
+    # Pad each path with its end point; a missing path aims straight at the target.
+    pad = np.where(has[:, None], pts[rows, last], ep.target)
+    for m in range(M):
+        bad = ~np.isfinite(pts[:, m, 0])
+        pts[bad, m] = pad[bad]
+    ahead = max(1, int(round(lookahead / step)))
+    window = np.arange(4 * ahead + 1)
+    k = np.zeros(E, np.int64)
+    out = np.zeros((E, N, 2))
+    running = np.ones(E, bool)
+    for n in range(N):
+        fs = core.fs
+        p = fs[:, [K.F_X, K.F_Y]]
+        idx = np.minimum(k[:, None] + window[None], M - 1)
+        d2 = np.sum((pts[rows[:, None], idx] - p[:, None]) ** 2, axis=-1)
+        k = idx[rows, np.argmin(d2, axis=1)]
+        aim = np.minimum(k + ahead, M - 1)
+        lead = np.maximum(aim - k, 1) * step
+        u, v = sampler.velocity(p[:, 0], p[:, 1], fs[:, K.F_T])
+        want = (pts[rows, aim] - p) / lead[:, None] - np.stack([u, v], 1)
+        sp = np.hypot(want[:, 0], want[:, 1])
+        want *= np.minimum(1.0, core.speed_cap / np.maximum(sp, 1e-12))[:, None]
+        state = FlightState(p, fs[:, K.F_TH].copy(), fs[:, [K.F_VX, K.F_VY]], fs[:, K.F_OM].copy(),
+                            fs[:, [K.F_TX, K.F_TY]], fs[:, K.F_T].copy())
+        a = control(state, want).astype(np.float64)
+        out[running, n] = a[running]
+        core.step(a)
+        running &= ~core.ended
+        if not running.any():
+            break
+    return out
 
 
 def replay(flow: FlowField, config: EnvConfig, ep: Episodes, controls: np.ndarray
@@ -303,25 +393,42 @@ def replay(flow: FlowField, config: EnvConfig, ep: Episodes, controls: np.ndarra
     return {"outcome": outcome, "steps": steps, "entry_time": entry}
 
 
+#: Trajectories optimised in one batch (bounds the memory of the autograd graph).
+BATCH = 1024
+
+
 def upper_bounds(flow: FlowField, config: EnvConfig, ep: Episodes,
-                 guesses: list[np.ndarray], **kwargs) -> dict[str, np.ndarray]:
-    """T_upper per episode: every guess (each (E, N, 2), NaN-padded) optimised, every valid
-    result replayed through the real env; the fastest successful replay wins.
+                 guesses: list[np.ndarray], solver: Solver = Solver()) -> dict[str, np.ndarray]:
+    """T_upper per episode: every guess (each (E, N, 2), NaN-padded) replayed as it is and
+    optimised, every result replayed through the real env; the fastest successful replay
+    wins (ties: the earlier guess, the guess before its optimised controls). All guesses of
+    all episodes are optimised together, in batches of :data:`BATCH` trajectories.
 
     Returns ``t_upper`` (entry time, inf without a success), ``steps_upper`` (env steps of
     that replay, 0 without), ``controls`` (E, N, 2) and ``guess`` (which guess won, -1)."""
     dyn = TorchDynamics(flow, config)
-    E, N = len(ep), dyn.max_steps
-    t_up = np.full(E, np.inf)
-    steps_up = np.zeros(E, np.int64)
-    best = np.zeros((E, N, 2))
-    which = np.full(E, -1)
+    E, N, G = len(ep), dyn.max_steps, len(guesses)
+    g = np.zeros((G, E, N, 2))
     for gi, guess in enumerate(guesses):
-        g = np.zeros((E, N, 2))
-        g[:, :guess.shape[1]] = np.nan_to_num(guess[:, :N])
-        res = optimise_controls(dyn, ep, g, **kwargs)
-        rep = replay(flow, config, ep, res.controls)
-        win = (rep["outcome"] == K.SUCCESS) & (rep["entry_time"] < t_up)
-        t_up[win], steps_up[win] = rep["entry_time"][win], rep["steps"][win]
-        best[win], which[win] = res.controls[win], gi
-    return {"t_upper": t_up, "steps_upper": steps_up, "controls": best, "guess": which}
+        g[gi, :, :guess.shape[1]] = np.nan_to_num(guess[:, :N])
+    g = g.reshape(G * E, N, 2)
+    rows = np.tile(np.arange(E), G)
+    opt = np.empty_like(g)
+    for lo in range(0, G * E, BATCH):
+        idx = np.arange(lo, min(lo + BATCH, G * E))
+        opt[idx] = optimise_controls(dyn, ep.take(rows[idx]), g[idx], solver).controls
+    # Candidates (guess, raw | optimised, episode). The raw guess counts too: the
+    # optimiser's parametrisation moves controls at their bounds by 0.5 %, and a successful
+    # flight must count as flown. What is certified is what is kept and flown: float32.
+    cand = np.stack([g.reshape(G, E, N, 2), opt.reshape(G, E, N, 2)], 1)
+    cand = cand.astype(np.float32).astype(np.float64).reshape(2 * G * E, N, 2)
+    rep = replay(flow, config, ep.take(np.tile(np.arange(E), 2 * G)), cand)
+    t = np.where(rep["outcome"] == K.SUCCESS, rep["entry_time"], np.inf).reshape(2 * G, E)
+    c = np.argmin(t, axis=0)  # the first of equal times
+    cols = np.arange(E)
+    t_up = t[c, cols]
+    won = np.isfinite(t_up)
+    k = c * E + cols
+    return {"t_upper": t_up, "steps_upper": np.where(won, rep["steps"][k], 0),
+            "controls": np.where(won[:, None, None], cand[k], 0.0),
+            "guess": np.where(won, c // 2, -1)}
