@@ -84,7 +84,7 @@ def render_failures(flow: FlowField,
     xmin, xmax, ymin, ymax = flow.bounds
     aspect = (ymax - ymin) / (xmax - xmin)
     fig, axes = plt.subplots(len(panels), 2, figsize=(12.5, len(panels) * (8.0 * aspect + 0.7)),
-                             dpi=110, layout="constrained", squeeze=False,
+                             dpi=90, layout="constrained", squeeze=False,
                              width_ratios=(2.2, 1.0))
     for row, (label, traj, analysis) in enumerate(panels):
         _paths_panel(axes[row, 0], flow, traj, label, max_paths)
