@@ -4,6 +4,8 @@ A source has ``geometry`` (spectral elements ``(nel, nb, na)`` or scattered
 points ``(npts,)``, in input units), ``times`` (per snapshot, or None when the
 input has none), ``inputs`` (every file read, for provenance) and
 ``velocity(k)``, which reads snapshot ``k`` only, laid out like the geometry.
+A Nek5000 source opened as a volume keeps 3D elements ``(nel, nc, nb, na)``
+(``geometry.z`` set) and gives (u, v, w).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ class Geometry:
     kind: Literal["sem", "points"]
     x: np.ndarray
     y: np.ndarray
+    z: np.ndarray | None = None  # 3D elements (a volume source)
 
 
 class Source(Protocol):
@@ -40,7 +43,7 @@ class Source(Protocol):
 
     def __len__(self) -> int: ...
 
-    def velocity(self, k: int) -> tuple[np.ndarray, np.ndarray]: ...
+    def velocity(self, k: int) -> tuple[np.ndarray, ...]: ...
 
     def label(self, k: int) -> str: ...
 
@@ -48,11 +51,12 @@ class Source(Protocol):
 # -- Nek5000 field files -------------------------------------------------------------------
 
 class NekSource:
-    """A series of Nek5000 dumps (2D, or 3D sliced at ``z0``)."""
+    """A series of Nek5000 dumps (2D, or 3D sliced at ``z0``, or 3D kept whole when
+    ``volume``)."""
 
     format = "nek5000"
 
-    def __init__(self, paths: Sequence[Path], z0: float = 0.0) -> None:
+    def __init__(self, paths: Sequence[Path], z0: float = 0.0, volume: bool = False) -> None:
         files: list[Path] = []
         for p in paths:
             files += series_from_metadata(p) if p.suffix == ".nek5000" else [p]
@@ -86,8 +90,14 @@ class NekSource:
         self.times = np.array([d.time for d in dumps])
         coords = mesh.field("X")
         self.ndim = h0.ndim
-        if self.ndim == 2:
-            self._slice = None
+        self.volume = volume
+        self._slice: PlaneSlice | None = None
+        if volume:
+            if self.ndim != 3:
+                raise IngestError(f"--volume needs 3D input, but {dumps[0].paths[0]} is a 2D "
+                                  "field (lz = 1); drop --volume to ingest it as it is")
+            self.geometry = Geometry("sem", coords[:, 0], coords[:, 1], coords[:, 2])
+        elif self.ndim == 2:
             self.geometry = Geometry("sem", coords[:, 0, 0], coords[:, 1, 0])
         else:
             self._slice = PlaneSlice(coords, z0)
@@ -100,8 +110,12 @@ class NekSource:
     def label(self, k: int) -> str:
         return str(self.dumps[k].paths[0])
 
-    def velocity(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def velocity(self, k: int) -> tuple[np.ndarray, ...]:
+        """(u, v) of snapshot ``k`` on the geometry; (u, v, w) for a volume."""
         d = self.dumps[k]
+        if self.volume:
+            vel = d.field("U", dtype=np.float32)
+            return vel[:, 0], vel[:, 1], vel[:, 2]
         if self._slice is None:
             vel = d.field("U", dtype=np.float32)
             return vel[:, 0, 0], vel[:, 1, 0]

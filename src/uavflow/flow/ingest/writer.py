@@ -2,8 +2,9 @@
 
 The layout (dimensions, variables, their order, dtypes, attributes, chunking,
 compression, fill values) is the one ``save_flow(make_flow_dataset(...))``
-produces; the variable and global attributes are taken from a one-frame
-``make_flow_dataset`` template so there is one home for them.
+produces (``make_flow_dataset3d`` for a volume record); the variable and global
+attributes are taken from a one-frame template built by that function, so there
+is one home for them.
 """
 
 from __future__ import annotations
@@ -19,72 +20,73 @@ import numpy as np
 import xarray as xr
 
 from uavflow.errors import FlowValidationError
-from uavflow.flow.dataset import FlowField, make_flow_dataset
+from uavflow.flow.dataset import FlowField, FlowField3D, make_flow_dataset, make_flow_dataset3d
 from uavflow.io import atomic_path
 
 
 class FlowStreamWriter:
-    """Write frames with :meth:`write`; see :func:`stream_flow`."""
+    """Write frames with :meth:`write`; see :func:`stream_flow` and :func:`stream_flow3d`."""
 
-    def __init__(self, nc: netCDF4.Dataset, nt: int, solid: np.ndarray) -> None:
+    def __init__(self, nc: netCDF4.Dataset, nt: int, solid: np.ndarray,
+                 components: tuple[str, ...] = ("u", "v")) -> None:
         self._nc = nc
         self._fluid = solid == 0
+        self._components = components
         self.nt = nt
         self.written = 0
 
-    def write(self, u: np.ndarray, v: np.ndarray) -> None:
-        """Append the next frame (velocity inside solids is set to 0)."""
+    def write(self, *velocity: np.ndarray) -> None:
+        """Append the next frame, one array per component (u, v, and w for a volume);
+        velocity inside solids is set to 0."""
         if self.written >= self.nt:
             raise ValueError("all frames already written")
+        if len(velocity) != len(self._components):
+            raise ValueError(f"expected {len(self._components)} components, got {len(velocity)}")
         k = self.written
         zero = np.float32(0)
-        self._nc["u"][k] = np.where(self._fluid, np.asarray(u, np.float32), zero)
-        self._nc["v"][k] = np.where(self._fluid, np.asarray(v, np.float32), zero)
+        for name, a in zip(self._components, velocity, strict=True):
+            self._nc[name][k] = np.where(self._fluid, np.asarray(a, np.float32), zero)
         self.written += 1
 
 
 @contextlib.contextmanager
-def stream_flow(
-    path: str | os.PathLike[str], x: np.ndarray, y: np.ndarray, time: np.ndarray,
-    solid: np.ndarray, obstacles: np.ndarray, **dataset_kwargs: Any,
-) -> Iterator[FlowStreamWriter]:
-    """Open ``path`` for ``len(time)`` frames; on exit check that every frame was
-    written, validate the file with the flow contract and rename it into place.
-    On any error nothing is left at ``path``. ``dataset_kwargs`` go to
-    :func:`make_flow_dataset` (title, source, scales, provenance_json, ...)."""
-    path = Path(path)
-    ny, nx = len(y), len(x)
-    one = np.zeros((1, ny, nx), np.float32)
-    tmpl = make_flow_dataset(x, y, np.asarray(time)[:1], one, one, solid, obstacles,
-                             **dataset_kwargs)
+def _stream(path: Path, tmpl: xr.Dataset, time: np.ndarray, components: tuple[str, ...],
+            validate: type[FlowField] | type[FlowField3D]) -> Iterator[FlowStreamWriter]:
+    """Lay out ``tmpl`` (a one-frame record) with the frames at ``time`` of
+    ``components`` in a temporary file, yield the frame writer, then check, validate
+    (``validate.from_dataset``) and rename."""
+    nt = len(time)
+    space = tuple(str(d) for d in tmpl["solid"].dims)
+    sizes = {d: tmpl.sizes[d] for d in space}
     with atomic_path(path, suffix=".nc") as tmp:
         nc = netCDF4.Dataset(tmp, "w", format="NETCDF4")
         try:
-            nc.createDimension("time", len(time))
-            nc.createDimension("y", ny)
-            nc.createDimension("x", nx)
+            nc.createDimension("time", nt)
+            for d in space:
+                nc.createDimension(d, sizes[d])
             nc.createDimension("obstacle", tmpl.sizes["obstacle"])
             nc.createDimension("bound", tmpl.sizes["bound"])
             comp = {"zlib": True, "complevel": 4, "shuffle": True}
-            for name in ("u", "v"):
-                var = nc.createVariable(name, "f4", ("time", "y", "x"), chunksizes=(1, ny, nx),
-                                        fill_value=None, **comp)
+            for name in components:
+                var = nc.createVariable(name, "f4", ("time", *space),
+                                        chunksizes=(1, *sizes.values()), fill_value=None, **comp)
                 var.setncatts(tmpl[name].attrs)
-            var = nc.createVariable("solid", "u1", ("y", "x"), **comp)
+            var = nc.createVariable("solid", "u1", space, **comp)
             var.setncatts(tmpl["solid"].attrs)
             var[:] = tmpl["solid"].values
             var = nc.createVariable("obstacles", "f8", ("obstacle", "bound"), fill_value=np.nan,
                                     **comp)
             var.setncatts(tmpl["obstacles"].attrs)
             var[:] = tmpl["obstacles"].values
-            for name, values in (("time", time), ("y", y), ("x", x)):
+            for name in ("time", *space):
+                values = time if name == "time" else tmpl[name].values
                 var = nc.createVariable(name, "f8", (name,), fill_value=np.nan)
                 var.setncatts(tmpl[name].attrs)
                 var[:] = np.asarray(values, np.float64)
             var = nc.createVariable("bound", str, ("bound",))
             var[:] = np.asarray(tmpl["bound"].values, dtype=object)
             nc.setncatts(tmpl.attrs)
-            writer = FlowStreamWriter(nc, len(time), tmpl["solid"].values)
+            writer = FlowStreamWriter(nc, nt, tmpl["solid"].values, components)
             yield writer
         finally:
             nc.close()
@@ -93,6 +95,38 @@ def stream_flow(
                                       "were written")
         try:
             with xr.open_dataset(tmp, engine="netcdf4") as ds:
-                FlowField.from_dataset(ds.load(), path=path)
+                validate.from_dataset(ds.load(), path=path)
         except FlowValidationError as exc:
             raise FlowValidationError(f"ingested flow fails validation: {exc}") from None
+
+
+@contextlib.contextmanager
+def stream_flow(
+    path: str | os.PathLike[str], x: np.ndarray, y: np.ndarray, time: np.ndarray,
+    solid: np.ndarray, obstacles: np.ndarray, **dataset_kwargs: Any,
+) -> Iterator[FlowStreamWriter]:
+    """Open ``path`` for ``len(time)`` frames of (u, v); on exit check that every frame
+    was written, validate the file with the flow contract and rename it into place.
+    On any error nothing is left at ``path``. ``dataset_kwargs`` go to
+    :func:`make_flow_dataset` (title, source, scales, provenance_json, ...)."""
+    one = np.zeros((1, len(y), len(x)), np.float32)
+    tmpl = make_flow_dataset(x, y, np.asarray(time)[:1], one, one, solid, obstacles,
+                             **dataset_kwargs)
+    with _stream(Path(path), tmpl, np.asarray(time), ("u", "v"), FlowField) as writer:
+        yield writer
+
+
+@contextlib.contextmanager
+def stream_flow3d(
+    path: str | os.PathLike[str], x: np.ndarray, y: np.ndarray, z: np.ndarray,
+    time: np.ndarray, solid: np.ndarray, obstacles: np.ndarray, **dataset_kwargs: Any,
+) -> Iterator[FlowStreamWriter]:
+    """:func:`stream_flow` for a volume record (dims time, z, y, x; frames of u, v, w;
+    ``solid`` ``(z, y, x)``, ``obstacles`` boxes ``(n, 6)``), validated by
+    :func:`uavflow.flow.dataset.open_flow3d`'s rules; ``dataset_kwargs`` go to
+    :func:`make_flow_dataset3d`."""
+    one = np.zeros((1, len(z), len(y), len(x)), np.float32)
+    tmpl = make_flow_dataset3d(x, y, z, np.asarray(time)[:1], one, one, one, solid, obstacles,
+                               **dataset_kwargs)
+    with _stream(Path(path), tmpl, np.asarray(time), ("u", "v", "w"), FlowField3D) as writer:
+        yield writer
