@@ -148,27 +148,36 @@ def sem_interpolator(xe: np.ndarray, ye: np.ndarray, gx: np.ndarray, gy: np.ndar
 @dataclass(frozen=True)
 class VolumeInterpolator:
     """Tensor-product weights from nodal values on 3D spectral elements ``(nel, n, n, n)``
-    to a ``(nz, ny, nx)`` grid: grid node ``rows[k]`` lies in element ``elem[k]`` with
-    Lagrange weights ``weights[a][k]`` along each element axis (fast first). Applied by
-    sum factorisation, 3n weights per node instead of the n^3 of a sparse matrix."""
+    to a ``(nz, ny, nx)`` grid, 3n per grid node instead of the n^3 of a sparse row.
 
+    The grid nodes are grouped by element in batches of up to ``B``: batch ``k`` holds
+    nodes ``rows[k]`` (flat grid indices, -1 in unused slots) of element
+    ``batch_elem[k]``, with Lagrange weights ``weights[a][k]`` ``(B, n)`` along each
+    element axis (fast first). Applying it gathers each element's values once per batch
+    and contracts them by sum factorisation, one matrix product for the whole batch.
+    """
+
+    batch_elem: np.ndarray
     rows: np.ndarray
-    elem: np.ndarray
     weights: tuple[np.ndarray, np.ndarray, np.ndarray]
     outside: np.ndarray
 
     def __call__(self, values: np.ndarray) -> np.ndarray:
-        n = self.weights[0].shape[1]
-        vals = np.asarray(values, dtype=np.float64).reshape(-1, n, n, n)
+        nbatch, width = self.rows.shape
+        n = self.weights[0].shape[-1]
+        vals = np.asarray(values, dtype=np.float64).reshape(-1, n * n, n)
         out = np.zeros(self.outside.size, np.float64)
         wa, wb, wc = self.weights
-        step = max(1, _APPLY_VALUES // n ** 3)
-        for s in range(0, self.rows.size, step):
+        step = max(1, _APPLY_VALUES // (n ** 3 + n * n * width))
+        for s in range(0, nbatch, step):
             sl = slice(s, s + step)
-            block = vals[self.elem[sl]]  # (m, nc, nb, na)
-            m = block.shape[0]
-            t = (block.reshape(m, n * n, n) @ wa[sl, :, None]).reshape(m, n, n)
-            out[self.rows[sl]] = ((t @ wb[sl, :, None])[..., 0] * wc[sl]).sum(axis=1)
+            t = vals[self.batch_elem[sl]] @ wa[sl].transpose(0, 2, 1)  # (m, nc*nb, B)
+            t = t.reshape(-1, n, n, width)
+            t = np.einsum("kcbs,ksb->ksc", t, wb[sl])  # (m, B, nc)
+            r = np.einsum("ksc,ksc->ks", t, wc[sl])
+            rows = self.rows[sl]
+            used = rows >= 0
+            out[rows[used]] = r[used]
         return out.reshape(self.outside.shape).astype(np.float32)
 
 
@@ -178,10 +187,28 @@ def volume_interpolator(xe: np.ndarray, ye: np.ndarray, ze: np.ndarray, gx: np.n
                         ) -> VolumeInterpolator:
     """Interpolator from nodal values on 3D spectral elements ``(nel, nc, nb, na)`` (GLL
     nodes, ``a`` the fast index) to the grid ``gx`` x ``gy`` x ``gz``."""
-    n = np.shape(xe)[-1]
+    nel, n = np.shape(xe)[0], np.shape(xe)[-1]
     g, e, ref, outside = locate_on_elements((xe, ye, ze), (gx, gy, gz), tol, on_chunk)
-    w = tuple(lagrange(ref[:, a], n) for a in range(3))
-    return VolumeInterpolator(g, e, w, outside)  # type: ignore[arg-type]
+    order = np.argsort(e, kind="stable")
+    g, e, ref = g[order], e[order], ref[order]
+    counts = np.bincount(e, minlength=nel)
+    used = max(1, int((counts > 0).sum()))
+    # Batch width: about the nodes per element (a power of 2, 4 to 64).
+    width = int(np.clip(2 ** round(np.log2(max(g.size / used, 1))), 4, 64))
+    nbat = -(-counts // width)
+    local = np.arange(g.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    batch = np.repeat(np.cumsum(nbat) - nbat, counts) + local // width
+    slot = local % width
+    total = int(nbat.sum())
+    rows = np.full((total, width), -1, np.int64)
+    rows[batch, slot] = g
+    weights = []
+    for a in range(3):
+        w = np.zeros((total, width, n))
+        w[batch, slot] = lagrange(ref[:, a], n)
+        weights.append(w)
+    return VolumeInterpolator(np.repeat(np.arange(nel), nbat), rows, tuple(weights),  # type: ignore[arg-type]
+                              outside)
 
 
 def _contract(a: np.ndarray, f: np.ndarray) -> np.ndarray:
