@@ -263,11 +263,13 @@ def _ingest_volume(paths: list[Path], output: Path, grid: GridSpec, given: np.nd
     xe, ye, ze = g.x / length_scale, g.y / length_scale, g.z / length_scale
     nel, n = xe.shape[0], xe.shape[-1]
     x, y, z = _grid(grid, (xe, ye, ze), nel * (n - 1) ** 3)
+    nodes = x.size * y.size * z.size
     with _progress_bar(progress) as bar:
-        task = bar.add_task(f"locate {x.size * y.size * z.size:,} grid nodes", total=None)
+        # Counted in grid nodes; the work is over (grid node, element) candidate pairs.
+        task = bar.add_task("weights: grid nodes in elements", total=nodes)
         interp = volume_interpolator(
             xe, ye, ze, x, y, z,
-            on_chunk=lambda done, total: bar.update(task, completed=done, total=total))
+            on_chunk=lambda done, total: bar.update(task, completed=nodes * done // total))
     if given is not None:
         cell = 1.01 * max(float(np.diff(a)[0]) for a in (x, y, z))
         stray = interp.outside & ~boxes_mask(x, y, z, given, pad=cell)
