@@ -132,6 +132,7 @@ def volume_main(args: argparse.Namespace) -> None:
     exe = str(Path(sys.executable).parent / "uavflow")
     rows = []
     load = os.getloadavg()
+    _, cpu0, rss0 = run_child([exe, "ingest", "--help"])  # the console script's start-up
     with tempfile.TemporaryDirectory(prefix="bench_ingest3d_") as tmp:
         out = Path(tmp) / "v.nc"
         for dx in [None, *args.dx]:
@@ -189,7 +190,9 @@ x in [0.1, 2], y and z in [0.1, 1].
 {table}
 {per_frame}
 Wall and CPU time are the console script's, start-up (imports) included; CPU time and peak
-RSS are the child's own (`wait4`). Machine: {platform.machine()}, {os.cpu_count()} CPU(s), Python \
+RSS are the child's own (`wait4`). The start-up alone (`uavflow ingest --help`) takes
+{cpu0:.1f} CPU-s and {rss0:.0f} MiB.
+Machine: {platform.machine()}, {os.cpu_count()} CPU(s), Python \
 {platform.python_version()}, child limited to 1 thread; load average at start \
 {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (shared with other jobs: pessimistic timings).
 """
