@@ -115,7 +115,7 @@ def locate_on_elements(coords: Sequence[np.ndarray], axes: Sequence[np.ndarray],
         sl = slice(start, start + chunk)
         e = elem[sl]
         pts = np.stack([axes[a][grid_pts[sl, a]] for a in range(d)], axis=1)
-        ref, ok = _locate(xe[e], pts, nodes, size[e], tol)
+        ref, ok = _locate(xe, e, pts, nodes, size[e], tol)
         keep.append((gidx[sl][ok], e[ok], ref[ok], np.abs(ref[ok]).max(axis=1)))
         if on_chunk is not None:
             on_chunk(min(start + chunk, total), total)
@@ -224,10 +224,51 @@ def _tensor_eval(xe: np.ndarray, lag: Sequence[np.ndarray], dlag: Sequence[np.nd
     """Value ``(P, d)`` and Jacobian ``(P, d, d)`` (d/dr_i in the last axis) of the
     isoparametric map of elements ``xe`` ``(P, d, n...)`` at reference points with Lagrange
     values ``lag[i]``/derivatives ``dlag[i]`` ``(P, n)`` along axis i (fast first)."""
-    d = len(lag)
     # Sum factorisation: contract the fast node axis first, carrying the undifferentiated
     # part and one part per derivative taken so far.
     both = _contract(xe, np.stack([lag[0], dlag[0]], axis=-1))  # (P, d, ..., 2)
+    return _tensor_finish(both, lag, dlag)
+
+
+def _batch_layout(which: np.ndarray, width: int = 32
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Group points by their element ``which`` into batches of up to ``width``: the
+    element of each batch, and each point's batch and slot."""
+    elems, count = np.unique(which, return_counts=True)
+    nbat = -(-count // width)
+    order = np.argsort(which, kind="stable")
+    local = np.arange(which.size) - np.repeat(np.cumsum(count) - count, count)
+    batch, slot = np.empty(which.size, np.int64), np.empty(which.size, np.int64)
+    batch[order] = np.repeat(np.cumsum(nbat) - nbat, count) + local // width
+    slot[order] = local % width
+    return np.repeat(elems, nbat), batch, slot, width
+
+
+def _tensor_eval_batched(xel: np.ndarray, layout: tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                        int],
+                         lag: Sequence[np.ndarray], dlag: Sequence[np.ndarray]
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_tensor_eval` for points in elements ``xel`` ``(nel, d, n...)`` grouped by
+    :func:`_batch_layout`: the fast-axis contraction, the costly one, is one matrix product
+    per batch, each element's nodes read once per batch instead of once per point."""
+    elem, batch, slot, width = layout
+    n = lag[0].shape[1]
+    f = np.zeros((elem.size, n, 2, width))
+    f[batch, :, 0, slot] = lag[0]
+    f[batch, :, 1, slot] = dlag[0]
+    x = xel[elem]
+    t = x.reshape(elem.size, -1, n) @ f.reshape(elem.size, n, 2 * width)  # (nb, m, 2B)
+    # Slots next to batches (one copy), so that each point's rows are one contiguous gather.
+    t = t.reshape(elem.size, -1, 2, width).transpose(0, 3, 1, 2).reshape(-1, t.shape[1], 2)
+    return _tensor_finish(t[batch * width + slot].reshape(batch.size, *x.shape[1:-1], 2),
+                          lag, dlag)
+
+
+def _tensor_finish(both: np.ndarray, lag: Sequence[np.ndarray], dlag: Sequence[np.ndarray]
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The rest of :func:`_tensor_eval` after the fast axis (``both`` ``(P, d, ..., 2)``:
+    value and derivative parts)."""
+    d = len(lag)
     parts = [both[..., 0], both[..., 1]]
     for i in range(1, d):
         both = _contract(parts[0], np.stack([lag[i], dlag[i]], axis=-1))
@@ -254,29 +295,32 @@ def _solve_small(jac: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return x
 
 
-def _locate(xe: np.ndarray, pts: np.ndarray, nodes: np.ndarray, size: np.ndarray, tol: float,
-            iters: int = 25) -> tuple[np.ndarray, np.ndarray]:
-    """Reference coordinates ``(P, d)`` of points ``pts`` ``(P, d)`` in elements ``xe``
-    ``(P, d, n...)`` by Newton iteration on the isoparametric map; ``ok`` where the point
-    lies in the element."""
+def _locate(xel: np.ndarray, which: np.ndarray, pts: np.ndarray, nodes: np.ndarray,
+            size: np.ndarray, tol: float, iters: int = 25) -> tuple[np.ndarray, np.ndarray]:
+    """Reference coordinates ``(P, d)`` of points ``pts`` ``(P, d)`` in elements
+    ``xel[which]`` (``xel`` ``(nel, d, n...)``) by Newton iteration on the isoparametric
+    map; ``ok`` where the point lies in the element."""
     npts, d = pts.shape
     n = nodes.size
+    layout = _batch_layout(which)
     # Start from the nearest of (at most) 5 nodes per axis: Newton does the rest, and the
     # distances to all n^d nodes would cost more than the iterations.
     sub = np.unique(np.linspace(0, n - 1, min(n, 5)).round().astype(np.int64))
-    coarse = xe[(slice(None), slice(None), *np.ix_(*(sub,) * d))]
+    coarse = xel[(slice(None), slice(None), *np.ix_(*(sub,) * d))][which]
     d2 = ((coarse - pts.reshape(npts, d, *(1,) * d)) ** 2).sum(axis=1).reshape(npts, -1)
     near = np.unravel_index(np.argmin(d2, axis=1), (sub.size,) * d)[::-1]  # fast first
     ref = np.stack([nodes[sub[k]] for k in near], axis=1)
     active = np.arange(npts)
     for _ in range(iters):
-        # Gathering the active elements costs more than evaluating a few converged ones.
+        # Evaluating a few converged points costs less than regrouping the active ones.
         full = 2 * active.size >= npts
         at = ref if full else ref[active]
         lag, dlag = zip(*(lagrange(at[:, i], n, deriv=True) for i in range(d)), strict=True)
-        val, jac = _tensor_eval(xe if full else xe[active], lag, dlag)
         if full:
+            val, jac = _tensor_eval_batched(xel, layout, lag, dlag)
             val, jac = val[active], jac[active]
+        else:
+            val, jac = _tensor_eval(xel[which[active]], lag, dlag)
         new = np.clip(ref[active] - _solve_small(jac, val - pts[active]), -1.5, 1.5)
         moved = np.abs(new - ref[active]).max(axis=1)
         ref[active] = new
@@ -287,9 +331,8 @@ def _locate(xe: np.ndarray, pts: np.ndarray, nodes: np.ndarray, size: np.ndarray
         active = active[(moved > 1e-12) & ~far]
         if active.size == 0:
             break
-    val = xe
-    for i in range(d):
-        val = _contract(val, lagrange(ref[:, i], n)[..., None])[..., 0]
+    lag, dlag = zip(*(lagrange(ref[:, i], n, deriv=True) for i in range(d)), strict=True)
+    val = _tensor_eval_batched(xel, layout, lag, dlag)[0]
     miss = np.linalg.norm(val - pts, axis=1)
     ok = (np.abs(ref) <= 1 + tol).all(axis=1) & (miss <= 1e-6 * size)
     return ref, ok
