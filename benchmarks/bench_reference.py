@@ -119,8 +119,8 @@ def main() -> None:
         res = evaluate_run(run, "selected", base.meta["flow"]["path"], a.episodes, a.seed)
         assert np.array_equal(Episodes.from_table(res.table).start, ep.start)
         t0 = time.perf_counter()
-        mine = with_pilot(ref, flow, cfg, ep, res.trajectories["action"], flow_sha256=sha,
-                          stride=a.stride, solver=solver)
+        mine = with_pilot(ref, flow, cfg, ep, res.trajectories["action"], cache=False,
+                          solver=solver)  # timed: not read from the cache
         t_pilot = time.perf_counter() - t0
         won = np.mean(res.table["outcome"] == "success")
         for label, r in (("pilot-free reference", ref), ("its flights as a guess", mine)):

@@ -90,17 +90,6 @@ def test_tracked_path_reaches_the_target_through_the_env():
     assert rep["outcome"][0] != K.SUCCESS
 
 
-def test_solver_schedule_decays_the_step_and_raises_the_penalty():
-    s = Solver(iterations=50, lr=0.3, lr_final=0.03, weight=20.0, weight_final=2000.0)
-    lr = [s.schedule(i)[0] for i in range(51)]
-    w = [s.schedule(i)[1] for i in range(51)]
-    assert lr[0] == pytest.approx(0.3) and lr[-1] == pytest.approx(0.03)
-    assert w[0] == pytest.approx(20.0) and w[-1] == pytest.approx(2000.0)
-    assert np.all(np.diff(lr) < 0) and np.all(np.diff(w) > 0)
-    assert w[25] == pytest.approx(200.0)  # geometric
-    assert Solver().schedule(7) == (0.3, 200.0)  # the constant default
-
-
 @pytest.fixture(scope="module")
 def planner_eval(tmp_path_factory):
     """A planner evaluation of 4 episodes on a small record, written to disk, and a cache
@@ -151,7 +140,9 @@ def test_pilot_guess_and_summary(planner_eval, tmp_path, monkeypatch):
     assert s["t_rl_over_t_upper"]["median"] >= 1.0  # its own flights were a guess
     assert s["guesses"] == [*R.GUESSES, "pilot"]
     assert s["solver"]["iterations"] == QUICK.iterations
-    assert s["pilot_free"]["classes"]["feasible"] <= s["classes"]["feasible"]
+    assert s["pilot_free"]["reference_classes"]["feasible"] <= s["classes"]["feasible"]
+    assert s["pilot_free"]["reference_classes"] == {
+        c: int(np.sum(base["class"] == c)) for c in R.CLASSES}
 
 
 def test_cli_eval_and_plot_with_the_reference(planner_eval, tmp_path, monkeypatch, capsys):

@@ -159,7 +159,8 @@ def _reference_table(ref: dict[str, Any]) -> Table:
     table.add_column("", style="bold cyan")
     table.add_column("value", justify="right")
     table.add_row("classes (the pilot's successes as proof)", counts(ref["classes"]))
-    table.add_row("classes, pilot-free reference", counts(ref["pilot_free"]["classes"]))
+    table.add_row("classes, the optimiser alone (pilot-free)",
+                  counts(ref["pilot_free"]["reference_classes"]))
     table.add_row("the pilot's failures by class", counts(ref["failures_by_class"]))
     table.add_row("T_lower (level set)", stat(ref["t_lower"]))
     table.add_row("T_upper (certified flights)", stat(ref["t_upper"]))

@@ -303,8 +303,8 @@ def reference_summary(result: Any, *, pilot_guess: bool = True,
     _, _, table, _ = _result_parts(result)
     out = compare(mine, table)
     free = compare(base, table)
-    out["pilot_free"] = {k: free[k] for k in ("classes", "failures_by_class",
-                                              "t_rl_over_t_upper", "t_upper")}
+    out["pilot_free"] = {k: free[k] for k in ("reference_classes", "t_rl_over_t_upper",
+                                              "t_upper")}
     out["guesses"] = [*GUESSES, *(["pilot"] if pilot_guess else [])]
     out["solver"] = {"stride": stride, **dataclasses.asdict(solver)}
     return out

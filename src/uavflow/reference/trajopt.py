@@ -5,8 +5,9 @@
 kernel takes, the speed cap after every RK4 step, the heading wrapped after every agent
 step), batched over trajectories; ``tests/test_reference_trajopt.py`` checks it against
 the env's step to 1e-9. :func:`optimise_controls` minimises the arrival time over the
-env's ``max_steps`` control pairs ``(a, omega_dot)`` (bounded by ``tanh``) with Adam, from
-one or more initial guesses per episode (the baselines' or the agent's own actions):
+env's ``max_steps`` control pairs ``(a, omega_dot)`` (bounded by ``tanh``) with Adam
+(settings: :class:`Solver`), from one or more initial guesses per episode (the baselines'
+or the agent's own actions, or a level-set path flown by :func:`track_paths`):
 
 - a trajectory whose segment ``k*`` first comes within ``(1 - arrive_margin) r`` of the
   target scores its entry time ``(k* - 1 + s) dt``, ``s`` the fraction of the segment at
@@ -16,8 +17,9 @@ one or more initial guesses per episode (the baselines' or the agent's own actio
   before arrival, psi the signed distance to the buildings and the domain's edges.
 
 The best valid iterate of each trajectory (arrived, no point inside the margin) is kept and
-then *replayed open-loop through the real env* (:func:`replay`): only a replay that ends
-in success certifies the episode feasible, and its entry time is T_upper.
+then *replayed open-loop through the real env* (:func:`replay`), and so is each guess as it
+is: only a replay that ends in success certifies the episode feasible, and its entry time is
+T_upper.
 """
 
 from __future__ import annotations
@@ -227,31 +229,17 @@ class Optimised:
 
 @dataclass(frozen=True)
 class Solver:
-    """Settings of :func:`optimise_controls` (all of them enter the reference's cache key).
-
-    Adam at step size ``lr`` decaying to ``lr_final`` (cosine) over ``iterations``; the
-    clearance penalty's weight rises geometrically from ``weight`` to ``weight_final``
-    (a continuation: early iterates may graze a building on the way to a shorter route,
-    later ones are pushed out)."""
+    """Settings of :func:`optimise_controls` (all of them enter the reference's cache key):
+    Adam at step size ``lr`` for ``iterations``, the clearance penalty's weight and margin,
+    and how far inside the target disc a flight must come. (A cosine decay of the step
+    size, a rising penalty weight and 200 iterations bought nothing on 40 test episodes:
+    README, "Optimal reference".)"""
 
     iterations: int = 100
     lr: float = 0.3
-    lr_final: float = 0.3
     weight: float = 200.0
-    weight_final: float = 200.0
     margin: float = 0.02
     arrive_margin: float = 0.01
-    #: A flight that misses scores its closest approach (``closest``) or its end (``end``).
-    miss: str = "end"
-    #: Weight of the time-integrated distance to the target up to arrival (a shaping term
-    #: toward flights that close in early; the best valid iterate is still chosen on time).
-    shaping: float = 0.0
-
-    def schedule(self, i: int) -> tuple[float, float]:
-        """Step size and penalty weight at iteration ``i``."""
-        f = i / max(self.iterations, 1)
-        lr = self.lr_final + 0.5 * (self.lr - self.lr_final) * (1.0 + math.cos(math.pi * f))
-        return lr, self.weight * (self.weight_final / self.weight) ** f
 
 
 def optimise_controls(dyn: TorchDynamics, ep: Episodes, guess: np.ndarray,
@@ -270,7 +258,6 @@ def optimise_controls(dyn: TorchDynamics, ep: Episodes, guess: np.ndarray,
     best_u = np.zeros((B, N, 2))
     horizon = N * dyn.dt
     for it in range(solver.iterations + 1):
-        lr, weight = solver.schedule(it)
         u = torch.tanh(z) * scale
         pos = dyn.rollout(ep, u)
         p0, p1 = pos[:, :-1], pos[:, 1:]
@@ -283,11 +270,8 @@ def optimise_controls(dyn: TorchDynamics, ep: Episodes, guess: np.ndarray,
         pen = (torch.relu(solver.margin - psi) ** 2 * before).sum(1)
         rows = torch.arange(B)
         t_entry = (k_star.double() + s_in[rows, k_star]) * dyn.dt
-        dist = torch.linalg.vector_norm(p1 - target, dim=-1)  # (B, N)
-        d_miss = dist.min(1).values if solver.miss == "closest" else dist[:, -1]
-        cost = torch.where(arrived, t_entry, horizon + d_miss / dyn.cap) + weight * pen
-        if solver.shaping:
-            cost = cost + solver.shaping * dyn.dt / dyn.cap * (dist * before).sum(1)
+        d_end = torch.linalg.vector_norm(p1[:, -1] - target[:, 0], dim=-1)
+        cost = torch.where(arrived, t_entry, horizon + d_end / dyn.cap) + solver.weight * pen
         with torch.no_grad():
             ok = (arrived & ((psi > 0) | ~before).all(1)).numpy()
             better = ok & (t_entry.numpy() < best_t)
@@ -295,8 +279,6 @@ def optimise_controls(dyn: TorchDynamics, ep: Episodes, guess: np.ndarray,
             best_u[better] = u.detach().numpy()[better]
         if it == solver.iterations:
             break
-        for group in opt.param_groups:
-            group["lr"] = lr
         opt.zero_grad()
         cost.sum().backward()
         opt.step()
@@ -394,7 +376,7 @@ def replay(flow: FlowField, config: EnvConfig, ep: Episodes, controls: np.ndarra
 
 
 #: Trajectories optimised in one batch (bounds the memory of the autograd graph).
-BATCH = 1024
+BATCH = 4096
 
 
 def upper_bounds(flow: FlowField, config: EnvConfig, ep: Episodes,
@@ -407,6 +389,19 @@ def upper_bounds(flow: FlowField, config: EnvConfig, ep: Episodes,
     Returns ``t_upper`` (entry time, inf without a success), ``steps_upper`` (env steps of
     that replay, 0 without), ``controls`` (E, N, 2) and ``guess`` (which guess won, -1)."""
     dyn = TorchDynamics(flow, config)
+    prev = torch.get_num_threads()
+    # One thread: ops on a thousand trajectories are below torch's parallel grain, and on
+    # shared cores every parallel region waits for a descheduled thread (50 episodes took
+    # 773 s with 2 threads on a loaded 2-core machine; README, "Optimal reference").
+    torch.set_num_threads(1)
+    try:
+        return _upper_bounds(flow, config, ep, guesses, solver, dyn)
+    finally:
+        torch.set_num_threads(prev)
+
+
+def _upper_bounds(flow: FlowField, config: EnvConfig, ep: Episodes, guesses: list[np.ndarray],
+                  solver: Solver, dyn: TorchDynamics) -> dict[str, np.ndarray]:
     E, N, G = len(ep), dyn.max_steps, len(guesses)
     g = np.zeros((G, E, N, 2))
     for gi, guess in enumerate(guesses):
