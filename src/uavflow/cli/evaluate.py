@@ -97,7 +97,8 @@ def eval_cmd(
                                    "(trajectory optimisation, the policy's own flights one of "
                                    "its guesses), the episodes' classes, failures by class and "
                                    "T_RL/T_upper. Cached per flow and episode set; the first "
-                                   "time costs minutes (about 1 s per episode on 2 cores)."),
+                                   "time costs minutes (72 s for 50 episodes on 2 shared "
+                                   "cores)."),
 ) -> None:
     from uavflow.evaluate.evaluation import (
         baseline_env_config,
