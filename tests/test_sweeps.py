@@ -615,6 +615,27 @@ def test_report_over_several_sweeps_pools_a_split_sweep(tiny_sweep, tmp_path):
     assert (out / "cells.png").stat().st_size > 5000 and "![SR per cell](cells.png)" in md
 
 
+def test_report_against_the_optimal_reference(tiny_sweep, tmp_path, monkeypatch):
+    plan = tiny_sweep["plan"]
+    assert tiny_sweep["run"].returncode == 0
+    monkeypatch.setenv("UAVFLOW_CACHE_DIR", str(tmp_path / "cache"))  # the reference's cache
+    part = _part_of(plan.sweep_dir, tmp_path / "sw", "one", ["ppo-s0"])
+    args = ("sweep", "report", part, "--out", tmp_path / "rep", "-n", 6, "--select-episodes",
+            8, "-k", 2, "--no-figure", "--reference", "--json")
+    r = uavflow(*args, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = json.loads(r.stdout)
+    (ref,) = doc["reference"]
+    (cell,) = doc["cells"]
+    assert ref["label"] == cell["label"] and ref["episodes"] == 6
+    assert sum(ref["reference_classes"].values()) == 6
+    assert sum(ref["failures_by_class"].values()) == 6 - cell["success"]["k"]
+    assert ref["classes"]["feasible"] >= cell["success"]["k"]  # a success proves its episode
+    assert ref["t_rl_over_t_upper"]["n"] <= cell["success"]["k"]
+    assert "## Against the optimal reference" in (tmp_path / "rep" / "report.md").read_text()
+    assert list((tmp_path / "cache" / "reference").glob("*.npz"))  # computed once, cached
+
+
 def test_report_of_something_that_is_not_a_sweep(tmp_path):
     r = uavflow("sweep", "report", tmp_path, "--sweeps-dir", tmp_path, timeout=120)
     assert r.returncode == 2

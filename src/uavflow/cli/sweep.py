@@ -190,7 +190,11 @@ def report_cmd(
     candidates: int = typer.Option(16, "--candidates", "-k", min=1,
                                    help="Checkpoints re-flown on validation episodes."),
     figure: bool = typer.Option(True, "--figure/--no-figure",
-                                help="Write curves.png and failures.png."),
+                                help="Write curves.png, cells.png and failures.png."),
+    reference: bool = typer.Option(
+        False, "--reference", help="Also judge each cell against the optimal reference of its "
+                                   "test episodes (uavflow.reference; about 10 min per 1000 "
+                                   "new episodes, then cached)."),
     json_out: bool = typer.Option(False, "--json", help="Print the report as JSON."),
 ) -> None:
     """Tabulate sweeps: pooled SR/CR per cell, beside the baselines.
@@ -198,10 +202,11 @@ def report_cmd(
     Per (algo, overrides) cell: the pooled SR/CR with Wilson intervals and the per-seed values
     of the checkpoint chosen on validation episodes, tested on disjoint held-out episodes
     beside the straight and planner baselines; Welch comparisons between cells; the selected
-    checkpoints' validation SR and late-training drop; where the failures are. Writes
-    report.md, report.json, curves.png and failures.png (in the sweep's report/ folder, or
-    --out). Several sweeps make one table, their cells in the order given: trials that differ
-    only in the seed pool into one cell, so a sweep split into parts reads as one.
+    checkpoints' validation SR and late-training drop; where the failures are; with
+    --reference, the optimal reference's bounds. Writes report.md, report.json, curves.png,
+    cells.png and failures.png (in the sweep's report/ folder, or --out). Several sweeps
+    make one table, their cells in the order given: trials that differ only in the seed pool
+    into one cell, so a sweep split into parts reads as one.
     """
     import torch
 
@@ -216,7 +221,7 @@ def report_cmd(
     progress = None if json_out else (lambda text: say(err_console, text))
     report = sweep_report(folders, episodes=episodes, select_episodes=select_episodes,
                           candidates=candidates, figure=figure, progress=progress,
-                          out_dir=out, title=title)
+                          out_dir=out, title=title, reference=reference)
     if json_out:
         print_json(report.document)
         return

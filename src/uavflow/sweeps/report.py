@@ -431,6 +431,68 @@ def failure_analyses(cells: list[Cell]) -> list[tuple[Cell, dict[str, Any], dict
     return out
 
 
+REFERENCE_KEYS = ("class", "steps_upper", "t_lower", "t_upper")
+
+
+def reference_analyses(cells: list[Cell], progress: Progress | None = None
+                       ) -> list[tuple[Cell, dict[str, Any]]]:
+    """Per cell with runs, its seeds' tests against the optimal reference of their episodes
+    (:mod:`uavflow.reference`, pilot-free: the same bounds for every agent), pooled: the
+    episode classes, the agent's failures by class and T_RL / T_upper on its successes. The
+    reference is computed once per episode set and cached; 2D urban runs only."""
+    import numpy as np
+
+    from uavflow.evaluate import load_trajectories
+    from uavflow.reference.episodes import compare, episode_reference
+
+    out = []
+    for cell in cells:
+        refs, tables = [], []
+        for r in cell.rows:
+            traj = load_trajectories(r["test_path"])
+            if np.asarray(traj["position"]).shape[-1] != 2:
+                break
+            _say(progress, f"optimal reference of {Path(r['run']).name}'s test episodes")
+            base, _same, _ep = episode_reference(r["test_path"], pilot_guess=False)
+            refs.append(base)
+            tables.append({"outcome": np.asarray(traj["outcome"], str),
+                           "steps": np.asarray(traj["length"], np.int64)})
+        else:
+            if refs:
+                pooled_ref = {k: np.concatenate([b[k] for b in refs]) for k in REFERENCE_KEYS}
+                table = {k: np.concatenate([t[k] for t in tables]) for k in ("outcome", "steps")}
+                out.append((cell, compare(pooled_ref, table)))
+    return out
+
+
+def reference_section(analyses: list[tuple[Cell, dict[str, Any]]]) -> list[str]:
+    if not analyses:
+        return []
+
+    def stat(x: dict[str, Any]) -> str:
+        if not x.get("n"):
+            return "-"
+        return f"{x['median']:.2f} / {x['mean']:.2f} ({x['n']})"
+
+    lines = ["## Against the optimal reference", "",
+             "Each test episode's bounds from `uavflow.reference` (pilot-free: the same for "
+             "every agent): feasible = an optimised open-loop flight reached the target in the "
+             "real env, infeasible = the level-set front cannot reach it within the horizon, "
+             "else undecided. The agent's own successes also prove their episodes feasible, so "
+             "its failures are split by the class that is left. T_RL / T_upper in env steps, "
+             "on its successes whose episode has a certified flight.", "",
+             "| agent | test episodes | reference: feasible / infeasible / undecided "
+             "| failures on feasible / infeasible / undecided episodes "
+             "| T_RL / T_upper: median / mean (successes) |", "|---|---:|---|---|---|"]
+    for cell, a in analyses:
+        rc, fc = a["reference_classes"], a["failures_by_class"]
+        lines.append(f"| {cell.label} | {a['episodes']} | {rc['feasible']} / "
+                     f"{rc['infeasible']} / {rc['undecided']} | {fc['feasible']} / "
+                     f"{fc['infeasible']} / {fc['undecided']} | "
+                     f"{stat(a['t_rl_over_t_upper'])} |")
+    return [*lines, ""]
+
+
 def _eval_flow(run_dir: Path) -> Any:
     from uavflow.evaluate.evaluation import _flow_for_run, open_run
 
@@ -657,11 +719,13 @@ def _trial_cells(docs: list[dict[str, Any]], folders: list[Path]
 def sweep_report(sweep_dir: str | Path | list[str | Path], episodes: int = TEST_EPISODES,
                  select_episodes: int = SELECT_EPISODES, candidates: int = SELECT_CANDIDATES,
                  figure: bool = True, progress: Progress | None = None,
-                 out_dir: str | Path | None = None, title: str | None = None) -> SweepReport:
+                 out_dir: str | Path | None = None, title: str | None = None,
+                 reference: bool = False) -> SweepReport:
     """Select, test and tabulate every trained trial of one sweep, or of several as one table
-    (their cells in the order given); write ``report.md``, ``report.json``, ``curves.png``
-    and ``failures.png`` into ``out_dir`` (default: the sweep's ``report/``; required for
-    several sweeps)."""
+    (their cells in the order given); write ``report.md``, ``report.json``, ``curves.png``,
+    ``cells.png`` and ``failures.png`` into ``out_dir`` (default: the sweep's ``report/``;
+    required for several sweeps). With ``reference``, each cell against the optimal
+    reference of its test episodes (:func:`reference_analyses`)."""
     from uavflow.sweeps.spec import read_sweep_file
 
     folders = [Path(sweep_dir)] if isinstance(sweep_dir, str | Path) else [
@@ -702,10 +766,12 @@ def sweep_report(sweep_dir: str | Path | list[str | Path], episodes: int = TEST_
         fail_fig = render_failures(_eval_flow(analyses[0][0].rows[0]["run"]),
                                    [(c.label, t, a) for c, t, a in analyses],
                                    out / "failures.png")
+    against = reference_analyses(cells, progress) if reference else []
     commands = commands_of(runs, [" ".join(["uavflow", *sys.argv[1:]])])
     what = "each run's held-out (evaluation) flow record"
     text = markdown(title or f"Sweep {names}", plan, cells, baselines, fig, commands, what,
-                    failures_section(analyses, fail_fig), cell_fig)
+                    [*failures_section(analyses, fail_fig), *reference_section(against)],
+                    cell_fig)
     document = {
         "sweep": names, "sweeps": [d["name"] for d in docs],
         "sweep_dir": str(folders[0]) if len(folders) == 1 else [str(f) for f in folders],
@@ -717,6 +783,7 @@ def sweep_report(sweep_dir: str | Path | list[str | Path], episodes: int = TEST_
         **cells_json(cells, baselines),
         "comparisons": comparisons(cells),
         "failures": [{"label": c.label, **a} for c, _, a in analyses],
+        "reference": [{"label": c.label, **a} for c, a in against],
         "files": {"markdown": str(out / "report.md"), "json": str(out / "report.json"),
                   "figure": str(fig) if fig else None,
                   "cells": str(cell_fig) if cell_fig else None,
