@@ -18,8 +18,9 @@ Default budgets (``--steps``) keep each training run under 20 minutes on the 2-c
 at the throughputs of ``benchmarks/results/train.md``.
 
 The table logic lives in :mod:`uavflow.sweeps.report` (``uavflow sweep report`` makes the same
-table for any sweep); this script trains the runs one after another and lays the table out
-under the paper's title. The same experiment as one sweep on Ray::
+table for any sweep); this script trains the runs one after another and writes the table as
+"our task, beyond the paper" below :data:`MARKER` in ``paper_table.md``, whose lead (the
+paper's task, from the issue-13 sweeps' reports) above the marker it keeps as it is. The same experiment as one sweep on Ray::
 
     uavflow sweep run examples/sweeps/paper_table.yaml && uavflow sweep report paper_table
 """
@@ -57,6 +58,10 @@ BUDGET = {"ppo-lstm": 8_000_000, "ppo": 8_000_000, "td3": 250_000}
 PLAN = EvalPlan(TEST_EPISODES, TEST_SEED, TEST_ENVS, SELECT_CANDIDATES, SELECT_EPISODES,
                 prefix="paper_table")
 RESULTS = Path("benchmarks/results")
+
+
+#: Everything above this line of paper_table.md is kept as it is (the paper's task).
+MARKER = "<!-- our task: written by benchmarks/paper_table.py from here on -->"
 
 
 def train(algo: str, seed: int, steps: int, runs_dir: Path, sets: list[str]) -> Path:
@@ -120,11 +125,19 @@ def main() -> None:
         figure = curves(runs, args.runs_dir / "compare",
                         args.out.with_name("paper_table_curves.png"), PLAN)
     commands = commands_of(runs, [" ".join([".venv/bin/python", *sys.argv])])
-    text = markdown("The paper's table, reproduced", PLAN, cells, baselines, figure, commands,
+    text = markdown("Our task, beyond the paper: the `default` env preset (with motion "
+                    "sensors)", PLAN, cells, baselines, figure, commands,
                     "the built-in held-out flow record")
     from uavflow.io import atomic_write_text
 
-    atomic_write_text(args.out, text)
+    # The file leads with the paper's task (the sweeps' reports, written by hand above the
+    # marker); this script owns what follows it.
+    lead = ""
+    if args.out.is_file():
+        old = args.out.read_text()
+        if MARKER in old:
+            lead = old[:old.index(MARKER)]
+    atomic_write_text(args.out, lead + MARKER + "\n\n" + text)
     print(text)
 
 

@@ -135,14 +135,20 @@ def plot_result(json_path: str | os.PathLike[str], out_dir: str | os.PathLike[st
                 "four episodes over their own snapshots"),
     ]
     if animate:
-        outcomes = np.asarray(traj["outcome"], dtype=str)
-        ok = np.flatnonzero(outcomes == "success")
-        e = int(ok[0]) if ok.size else 0
+        e, outcome = animated_episode(traj)
         written.append(Written(render_episode_animation(
             flow, traj, e, out / "episode.gif", time_mode=_time_mode(doc, flow),
-            target_radius=radius, title=f"{who}, episode {e} ({outcomes[e]})"),
+            target_radius=radius, title=f"{who}, episode {e} ({outcome})"),
             f"animation of episode {e}"))
     return written
+
+
+def animated_episode(traj: dict[str, np.ndarray]) -> tuple[int, str]:
+    """The episode an animation shows (the first success, else the first) and its outcome."""
+    outcomes = np.asarray(traj["outcome"], dtype=str)
+    ok = np.flatnonzero(outcomes == "success")
+    e = int(ok[0]) if ok.size else 0
+    return e, str(outcomes[e])
 
 
 def _plot_result3d(doc: dict[str, Any], traj: dict[str, np.ndarray], flow: Any, out: Path,
@@ -154,12 +160,10 @@ def _plot_result3d(doc: dict[str, Any], traj: dict[str, np.ndarray], flow: Any, 
                                              max_episodes=max_trajectories, title=tag),
                        f"trajectories of {what}: side and top views")]
     if animate:
-        outcomes = np.asarray(traj["outcome"], dtype=str)
-        ok = np.flatnonzero(outcomes == "success")
-        e = int(ok[0]) if ok.size else 0
+        e, outcome = animated_episode(traj)
         written.append(Written(render_episode_animation3d(
             flow, traj, e, out / "episode.gif", time_mode=_time_mode(doc, flow),
-            title=f"{_who(doc)}, episode {e} ({outcomes[e]})"), f"animation of episode {e}"))
+            title=f"{_who(doc)}, episode {e} ({outcome})"), f"animation of episode {e}"))
     return written
 
 

@@ -20,7 +20,7 @@ from matplotlib.lines import Line2D
 
 from uavflow.errors import UavflowError
 from uavflow.flow.dataset import FlowField
-from uavflow.plots.flow import colour_limits, draw_flow
+from uavflow.plots.flow import draw_flow
 from uavflow.plots.style import plt, save_figure
 from uavflow.plots.trajectories import (
     OUTCOME_COLOURS,
@@ -28,7 +28,7 @@ from uavflow.plots.trajectories import (
     START_STYLE,
     TARGET_STYLE,
     _draw_episode,
-    _figure,
+    panel_layout,
 )
 
 OPTIMAL_STYLE = {"color": "gold", "lw": 2.0, "ls": "--", "zorder": 6}
@@ -63,11 +63,7 @@ def render_reference_paths(flow: FlowField, traj: Mapping[str, np.ndarray],
         outcomes, steps, ref["steps_upper"])
     if not shown:
         raise UavflowError("no episodes to draw")
-    shown = shown[:4]
-    cols = 2 if len(shown) > 1 else 1
-    rows = int(np.ceil(len(shown) / cols))
-    fig, axes = _figure(flow, rows, cols)
-    vlim = colour_limits(flow, "u", np.unique(np.asarray(traj["start_frame"])[shown]))
+    shown, fig, axes, vlim = panel_layout(flow, traj, shown)
     im = None
     for ax, e, letter in zip(axes.flat, shown, "abcd", strict=False):
         im = draw_flow(ax, flow, int(traj["start_frame"][e]), "u", vlim=vlim, colorbar=False)

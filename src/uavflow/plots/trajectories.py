@@ -125,6 +125,18 @@ def render_trajectories(flow: FlowField, traj: Mapping[str, np.ndarray],
     return save_figure(fig, path)
 
 
+def panel_layout(flow: FlowField, traj: Mapping[str, np.ndarray], shown: Sequence[int]
+                 ) -> tuple[list[int], Any, Any, tuple[float, float]]:
+    """Up to four of ``shown`` on a 1 x 1, 1 x 2 or 2 x 2 grid of panels, with the colour
+    limits of u over their starting snapshots: (episodes, figure, axes, limits)."""
+    shown = list(shown)[:4]
+    cols = 2 if len(shown) > 1 else 1
+    rows = int(np.ceil(len(shown) / cols))
+    fig, axes = _figure(flow, rows, cols)
+    vlim = colour_limits(flow, "u", np.unique(np.asarray(traj["start_frame"])[shown]))
+    return shown, fig, axes, vlim
+
+
 def render_trajectory_panels(flow: FlowField, traj: Mapping[str, np.ndarray],
                              path: str | os.PathLike[str], episodes: Sequence[int] | None = None,
                              target_radius: float | None = None, title: str | None = None
@@ -133,11 +145,7 @@ def render_trajectory_panels(flow: FlowField, traj: Mapping[str, np.ndarray],
     snapshot (the layout of the paper's trajectory figure)."""
     outcomes = np.asarray(traj["outcome"], dtype=str)
     shown = list(episodes) if episodes is not None else pick_episodes(outcomes, 4)
-    shown = shown[:4]
-    cols = 2 if len(shown) > 1 else 1
-    rows = int(np.ceil(len(shown) / cols))
-    fig, axes = _figure(flow, rows, cols)
-    vlim = colour_limits(flow, "u", np.unique(np.asarray(traj["start_frame"])[shown]))
+    shown, fig, axes, vlim = panel_layout(flow, traj, shown)
     im = None
     for ax, e, letter in zip(axes.flat, shown, "abcd", strict=False):
         frame = int(traj["start_frame"][e])
