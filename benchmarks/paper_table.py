@@ -20,7 +20,8 @@ at the throughputs of ``benchmarks/results/train.md``.
 The table logic lives in :mod:`uavflow.sweeps.report` (``uavflow sweep report`` makes the same
 table for any sweep); this script trains the runs one after another and writes the table as
 "our task, beyond the paper" below :data:`MARKER` in ``paper_table.md``, whose lead (the
-paper's task, from the issue-13 sweeps' reports) above the marker it keeps as it is. The same experiment as one sweep on Ray::
+paper's task, from the issue-13 sweeps' reports) above the marker it keeps as it is. The
+same experiment as one sweep on Ray::
 
     uavflow sweep run examples/sweeps/paper_table.yaml && uavflow sweep report paper_table
 """
