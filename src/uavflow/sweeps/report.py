@@ -447,21 +447,17 @@ def reference_analyses(cells: list[Cell], progress: Progress | None = None
 
     out = []
     for cell in cells:
-        refs, tables = [], []
+        trajs = [load_trajectories(r["test_path"]) for r in cell.rows]
+        if not trajs or any(np.asarray(t["position"]).shape[-1] != 2 for t in trajs):
+            continue
+        refs = []
         for r in cell.rows:
-            traj = load_trajectories(r["test_path"])
-            if np.asarray(traj["position"]).shape[-1] != 2:
-                break
             _say(progress, f"optimal reference of {Path(r['run']).name}'s test episodes")
-            base, _same, _ep = episode_reference(r["test_path"], pilot_guess=False)
-            refs.append(base)
-            tables.append({"outcome": np.asarray(traj["outcome"], str),
-                           "steps": np.asarray(traj["length"], np.int64)})
-        else:
-            if refs:
-                pooled_ref = {k: np.concatenate([b[k] for b in refs]) for k in REFERENCE_KEYS}
-                table = {k: np.concatenate([t[k] for t in tables]) for k in ("outcome", "steps")}
-                out.append((cell, compare(pooled_ref, table)))
+            refs.append(episode_reference(r["test_path"], pilot_guess=False)[0])
+        pooled_ref = {k: np.concatenate([b[k] for b in refs]) for k in REFERENCE_KEYS}
+        table = {"outcome": np.concatenate([np.asarray(t["outcome"], str) for t in trajs]),
+                 "steps": np.concatenate([np.asarray(t["length"], np.int64) for t in trajs])}
+        out.append((cell, compare(pooled_ref, table)))
     return out
 
 
