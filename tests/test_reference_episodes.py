@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import uavflow.reference.episodes as R
 from uavflow.envs.config import EnvConfig
 from uavflow.envs.testing import paper_geometry_flow
+from uavflow.errors import UavflowError
 from uavflow.evaluate import evaluate_baseline
 from uavflow.reference.trajopt import Episodes, Solver
 
@@ -56,6 +58,23 @@ def test_reference_is_cached_and_compared(tmp_path, monkeypatch):
     assert s["t_rl_over_t_upper"]["n"] == int(both.sum())
     if both.any():  # the optimiser started from these very flights: it is no slower
         assert s["t_rl_over_t_upper"]["median"] >= 1.0
+
+
+def test_proofs_pool_and_the_key_ignores_what_does_not_fly():
+    ref = {"class": np.array(["feasible", "undecided", "undecided", "infeasible"])}
+    a = np.array(["crash", "success", "timeout", "timeout"])
+    b = np.array(["success", "timeout", "timeout", "out_of_bounds"])
+    cls = R.proven_classes(ref, [a, b])
+    assert cls.tolist() == ["feasible", "feasible", "undecided", "infeasible"]
+    assert R.class_counts(cls) == {"feasible": 2, "infeasible": 1, "undecided": 1}
+    with pytest.raises(UavflowError, match="3 outcomes for a reference of 4"):
+        R.proven_classes(ref, [a[:3]])
+    # Sensors and reward do not change a flight: the paper and default presets share a key;
+    # a change of the dynamics does not.
+    ep = Episodes(np.zeros((2, 2)), np.ones((2, 2)), np.zeros(2), np.zeros(2, np.int64))
+    key = R.episode_key("abc", EnvConfig.preset("default"), ep, {})
+    assert R.episode_key("abc", EnvConfig.preset("paper"), ep, {}) == key
+    assert R.episode_key("abc", EnvConfig.preset("paper", accel_max=1.0), ep, {}) != key
 
 
 def test_optimal_policy_flies_the_certified_controls(monkeypatch):

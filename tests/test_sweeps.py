@@ -632,6 +632,8 @@ def test_report_against_the_optimal_reference(tiny_sweep, tmp_path, monkeypatch)
     assert sum(ref["failures_by_class"].values()) == 6 - cell["success"]["k"]
     assert ref["classes"]["feasible"] >= cell["success"]["k"]  # a success proves its episode
     assert ref["t_rl_over_t_upper"]["n"] <= cell["success"]["k"]
+    pooled = doc["reference_pooled"]  # one trial: its own successes are the only proof
+    assert pooled["trials"] == 1 and pooled["classes"] == ref["classes"]
     assert "## Against the optimal reference" in (tmp_path / "rep" / "report.md").read_text()
     assert list((tmp_path / "cache" / "reference").glob("*.npz"))  # computed once, cached
 

@@ -16,9 +16,10 @@ For an evaluation's episodes (fixed by its flow record, env config, seed and sub
   error, which overestimates arrival times by at most ~1 % in the tests), else
   ``undecided``.
 
-This reference does not depend on the pilot being evaluated, so it is cached once per
-(flow record sha256, env config, episode set, solver settings) under
-``<uavflow cache>/reference/``. :func:`with_pilot` adds a pilot's own flights as one more
+This reference does not depend on the pilot being evaluated, nor on what it observes or
+is rewarded for, so it is cached once per (flow record sha256, env dynamics, episode set,
+solver settings) under ``<uavflow cache>/reference/``: the ``paper`` and ``default``
+presets share it. :func:`with_pilot` adds a pilot's own flights as one more
 guess (cached per pilot by the sha256 of its actions), and :func:`compare` /
 :func:`reference_summary` set the pilot against both: its successes certify their episodes
 feasible too (the env is deterministic), and T_RL / T_upper is reported in env steps (both
@@ -54,13 +55,21 @@ SOLVER = Solver()
 LEVEL_SET_CHUNK = 200
 
 
+def flight_config(config: EnvConfig) -> EnvConfig:
+    """``config`` with the sensors and reward of the ``default`` preset: what a reference is
+    keyed on. Neither changes a flight (the guesses fly on the env's state, not its
+    observations), so the ``paper`` and ``default`` presets share one reference."""
+    canon = EnvConfig.preset("default")
+    return config.model_copy(update={"sensors": canon.sensors, "reward": canon.reward})
+
+
 def episode_key(flow_sha256: str, config: EnvConfig, ep: Episodes, solver: dict[str, Any]
                 ) -> str:
-    """Cache key of a reference: the record, the dynamics, the episodes and the solver
-    settings."""
+    """Cache key of a reference: the record, the dynamics (:func:`flight_config`), the
+    episodes and the solver settings."""
     h = hashlib.sha256()
     h.update(flow_sha256.encode())
-    h.update(json.dumps(config.model_dump(mode="json"), sort_keys=True).encode())
+    h.update(json.dumps(flight_config(config).model_dump(mode="json"), sort_keys=True).encode())
     h.update(json.dumps(solver, sort_keys=True).encode())
     for a in (ep.start, ep.target, ep.heading, ep.frame):
         h.update(np.ascontiguousarray(a).tobytes())
@@ -223,18 +232,36 @@ def _stats(x: np.ndarray) -> dict[str, Any]:
             "median": float(np.median(x)) if x.size else float("nan")}
 
 
+def proven_classes(ref: dict[str, np.ndarray], outcomes: list[np.ndarray]) -> np.ndarray:
+    """The reference's classes with every success among ``outcomes`` (per-episode outcome
+    arrays of flights of the same episodes, e.g. several agents') counted as proof of
+    feasibility: the env is deterministic, so a success is a flight that reaches the target."""
+    won = np.zeros(ref["class"].shape, bool)
+    for outcome in outcomes:
+        outcome = np.asarray(outcome)
+        if outcome.shape != won.shape:
+            raise UavflowError(f"{outcome.size} outcomes for a reference of {won.size} episodes")
+        won |= outcome == "success"
+    return np.where(won, "feasible", ref["class"])
+
+
+def class_counts(cls: np.ndarray) -> dict[str, int]:
+    """Episodes per class."""
+    return {c: int(np.sum(cls == c)) for c in CLASSES}
+
+
 def compare(ref: dict[str, np.ndarray], table: dict[str, np.ndarray]) -> dict[str, Any]:
     """The pilot's episodes against the reference: the class with its own successes
     counted as proof, failures split by class, and T_RL / T_upper (env steps) on the
     successes whose episode has a T_upper."""
     won = np.asarray(table["outcome"]) == "success"
-    cls = np.where(won, "feasible", ref["class"])
+    cls = proven_classes(ref, [table["outcome"]])
     has = won & (ref["steps_upper"] > 0)
     ratio = np.asarray(table["steps"])[has] / ref["steps_upper"][has]
     return {
         "episodes": int(cls.size),
-        "classes": {c: int(np.sum(cls == c)) for c in CLASSES},
-        "reference_classes": {c: int(np.sum(ref["class"] == c)) for c in CLASSES},
+        "classes": class_counts(cls),
+        "reference_classes": class_counts(ref["class"]),
         "failures_by_class": {c: int(np.sum(~won & (cls == c))) for c in CLASSES},
         "t_rl_over_t_upper": _stats(ratio),
         "t_lower": _stats(ref["t_lower"]),

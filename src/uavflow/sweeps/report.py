@@ -435,33 +435,56 @@ REFERENCE_KEYS = ("class", "steps_upper", "t_lower", "t_upper")
 
 
 def reference_analyses(cells: list[Cell], progress: Progress | None = None
-                       ) -> list[tuple[Cell, dict[str, Any]]]:
+                       ) -> tuple[list[tuple[Cell, dict[str, Any]]], dict[str, Any] | None]:
     """Per cell with runs, its seeds' tests against the optimal reference of their episodes
     (:mod:`uavflow.reference`, pilot-free: the same bounds for every agent), pooled: the
     episode classes, the agent's failures by class and T_RL / T_upper on its successes. The
-    reference is computed once per episode set and cached; 2D urban runs only."""
+    reference is computed once per episode set and cached; 2D urban runs only. Second: when
+    every trial flew the same test episodes, their classes with any trial's success as
+    proof (what is known to be attainable on them), else None."""
     import numpy as np
 
     from uavflow.evaluate import load_trajectories
-    from uavflow.reference.episodes import compare, episode_reference
+    from uavflow.reference.episodes import (
+        class_counts,
+        compare,
+        episode_reference,
+        proven_classes,
+    )
 
     out = []
+    every: list[tuple[dict[str, Any], dict[str, np.ndarray], Any]] = []
     for cell in cells:
         trajs = [load_trajectories(r["test_path"]) for r in cell.rows]
         if not trajs or any(np.asarray(t["position"]).shape[-1] != 2 for t in trajs):
             continue
         refs = []
-        for r in cell.rows:
+        for r, t in zip(cell.rows, trajs, strict=True):
             _say(progress, f"optimal reference of {Path(r['run']).name}'s test episodes")
-            refs.append(episode_reference(r["test_path"], pilot_guess=False)[0])
+            base, _, ep = episode_reference(r["test_path"], pilot_guess=False)
+            refs.append(base)
+            every.append((base, t, ep))
         pooled_ref = {k: np.concatenate([b[k] for b in refs]) for k in REFERENCE_KEYS}
         table = {"outcome": np.concatenate([np.asarray(t["outcome"], str) for t in trajs]),
                  "steps": np.concatenate([np.asarray(t["length"], np.int64) for t in trajs])}
         out.append((cell, compare(pooled_ref, table)))
-    return out
+    if not every or not all(_same_episodes(every[0][2], ep) for _, _, ep in every[1:]):
+        return out, None
+    ref = every[0][0]
+    cls = proven_classes(ref, [np.asarray(t["outcome"], str) for _, t, _ in every])
+    return out, {"trials": len(every), "episodes": int(cls.size),
+                 "reference_classes": class_counts(ref["class"]), "classes": class_counts(cls)}
 
 
-def reference_section(analyses: list[tuple[Cell, dict[str, Any]]]) -> list[str]:
+def _same_episodes(a: Any, b: Any) -> bool:
+    import numpy as np
+
+    return all(np.array_equal(getattr(a, k), getattr(b, k))
+               for k in ("start", "target", "heading", "frame"))
+
+
+def reference_section(analyses: list[tuple[Cell, dict[str, Any]]],
+                      pooled: dict[str, Any] | None = None) -> list[str]:
     if not analyses:
         return []
 
@@ -486,7 +509,16 @@ def reference_section(analyses: list[tuple[Cell, dict[str, Any]]]) -> list[str]:
                      f"{rc['infeasible']} / {rc['undecided']} | {fc['feasible']} / "
                      f"{fc['infeasible']} / {fc['undecided']} | "
                      f"{stat(a['t_rl_over_t_upper'])} |")
-    return [*lines, ""]
+    lines.append("")
+    if pooled:
+        c, n = pooled["classes"], pooled["episodes"]
+        lines += [f"With any of the {pooled['trials']} trials' successes as proof as well: "
+                  f"{c['feasible']} of the {n} test episodes are certainly feasible, "
+                  f"{c['infeasible']} certainly infeasible, {c['undecided']} undecided: an SR "
+                  f"of {c['feasible'] / n:.1%} is known to be attainable on them"
+                  + (f", above {(n - c['infeasible']) / n:.1%} none is" if c["infeasible"]
+                     else "") + ".", ""]
+    return lines
 
 
 def _eval_flow(run_dir: Path) -> Any:
@@ -762,11 +794,11 @@ def sweep_report(sweep_dir: str | Path | list[str | Path], episodes: int = TEST_
         fail_fig = render_failures(_eval_flow(analyses[0][0].rows[0]["run"]),
                                    [(c.label, t, a) for c, t, a in analyses],
                                    out / "failures.png")
-    against = reference_analyses(cells, progress) if reference else []
+    against, pooled = reference_analyses(cells, progress) if reference else ([], None)
     commands = commands_of(runs, [" ".join(["uavflow", *sys.argv[1:]])])
     what = "each run's held-out (evaluation) flow record"
     text = markdown(title or f"Sweep {names}", plan, cells, baselines, fig, commands, what,
-                    [*failures_section(analyses, fail_fig), *reference_section(against)],
+                    [*failures_section(analyses, fail_fig), *reference_section(against, pooled)],
                     cell_fig)
     document = {
         "sweep": names, "sweeps": [d["name"] for d in docs],
@@ -780,6 +812,7 @@ def sweep_report(sweep_dir: str | Path | list[str | Path], episodes: int = TEST_
         "comparisons": comparisons(cells),
         "failures": [{"label": c.label, **a} for c, _, a in analyses],
         "reference": [{"label": c.label, **a} for c, a in against],
+        "reference_pooled": pooled,
         "files": {"markdown": str(out / "report.md"), "json": str(out / "report.json"),
                   "figure": str(fig) if fig else None,
                   "cells": str(cell_fig) if cell_fig else None,
