@@ -180,3 +180,40 @@ def test_eval_with_a_foreign_checkpoint_is_one_safe_line(never_evaluated, tmp_pa
     code, _out, err = run_cli(monkeypatch, capsys, "eval", never_evaluated, "-c", bad)
     assert code == 2 and err.startswith("error:") and len(err.strip().splitlines()) == 1, err
     assert "is not a uavflow checkpoint" in err and "weights_only" not in err, err
+
+
+@pytest.mark.parametrize("command", [["sweep", "report"], ["ingest"], ["sweep", "run"]])
+def test_help_paragraphs_wrap_at_the_terminal_width_not_the_source_width(command):
+    # typer keeps a docstring's single newlines: wrapped at 90 in the source, a paragraph
+    # would break twice per line at 80 columns (a long line, then a stub of a few words).
+    r = uavflow(*command, "--help")
+    assert r.returncode == 0, r.stderr
+    paragraphs: list[list[str]] = [[]]
+    for line in r.stdout.split("╭")[0].splitlines():  # the text above the option panels
+        if line.strip():
+            paragraphs[-1].append(line.rstrip())
+        elif paragraphs[-1]:
+            paragraphs.append([])
+    assert len(paragraphs) >= 3  # usage, the first line, the description
+    for lines in paragraphs:
+        assert all(len(ln) <= 80 for ln in lines), lines
+        # Every line but a paragraph's last fills most of the width.
+        assert all(len(ln) > 55 for ln in lines[:-1]), lines
+
+
+def test_reflow_keeps_lists_and_indented_blocks():
+    from uavflow.cli import reflow
+
+    text = """First line.
+
+    A paragraph
+    on two lines.
+
+    - item one
+    - item two
+
+        indented code
+        stays"""
+    assert reflow(text).split("\n\n") == [
+        "First line.", "A paragraph on two lines.", "- item one\n- item two",
+        "    indented code\n    stays"]

@@ -7,6 +7,7 @@ and exit 2.
 
 from __future__ import annotations
 
+import inspect
 import sys
 
 import typer
@@ -22,6 +23,35 @@ from uavflow.cli import ingest as _ingest  # noqa: E402,F401  isort: skip
 from uavflow.cli import evaluate as _evaluate  # noqa: E402,F401  isort: skip
 from uavflow.cli import validate as _validate  # noqa: E402,F401  isort: skip
 from uavflow.cli import sweep as _sweep  # noqa: E402,F401  isort: skip
+
+
+def reflow(text: str) -> str:
+    """A command's docstring with the line breaks inside its prose paragraphs joined.
+
+    typer's rich help keeps every single newline of a command's description, so a docstring
+    wrapped for the source wraps raggedly at the terminal's width. Paragraphs whose lines are
+    indented or are list items keep their breaks."""
+    paragraphs = inspect.cleandoc(text).split("\n\n")
+
+    def prose(par: str) -> bool:
+        return not any(line[:1].isspace() or line.lstrip().startswith(("- ", "* ", "$ "))
+                       for line in par.splitlines())
+
+    return "\n\n".join(" ".join(par.split("\n")) if prose(par) else par for par in paragraphs)
+
+
+def _reflow_help(group: typer.Typer) -> None:
+    """Set each command's help to its reflowed docstring, through the sub-apps."""
+    for info in group.registered_commands:
+        doc = info.help or (info.callback.__doc__ if info.callback else None)
+        if doc:
+            info.help = reflow(doc)
+    for sub in group.registered_groups:
+        if sub.typer_instance is not None:
+            _reflow_help(sub.typer_instance)
+
+
+_reflow_help(app)
 
 
 def _error(message: str) -> None:
