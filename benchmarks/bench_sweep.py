@@ -57,6 +57,28 @@ def run(cmd: list[str]) -> float:
     return time.perf_counter() - t0
 
 
+#: Starts and stops the embedded Ray as ``uavflow sweep run`` does, timing each part.
+RAY_ALONE = """
+import json, sys, time
+t0 = time.perf_counter()
+from uavflow.sweeps.ray_backend import ray_session
+t1 = time.perf_counter()
+with ray_session(num_cpus=int(sys.argv[1])):
+    t2 = time.perf_counter()
+t3 = time.perf_counter()
+print(json.dumps({"import": t1 - t0, "start": t2 - t1, "stop": t3 - t2}))
+"""
+
+
+def ray_alone(num_cpus: int) -> dict[str, float]:
+    """Wall seconds to import, start and stop the embedded Ray, in a fresh process."""
+    r = subprocess.run([sys.executable, "-c", RAY_ALONE, str(num_cpus)], capture_output=True,
+                       text=True, env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
+    if r.returncode:
+        sys.exit(f"starting Ray alone failed: {r.stderr[-2000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algo", default="ppo", choices=("ppo-lstm", "ppo", "td3"))
@@ -97,6 +119,7 @@ def main() -> None:
                    for a, b in zip(seq_runs, sweep_runs, strict=True))
         if not same:
             sys.exit("the sweep's runs differ from the sequential ones: not the same work")
+        ray_fixed = ray_alone(args.num_cpus)
         seq_train = [train_seconds(r) for r in seq_runs]
         sweep_train = [train_seconds(r) for r in sweep_runs]
         slots = min(args.num_cpus, args.trials)
@@ -110,6 +133,8 @@ def main() -> None:
             "sweep_overhead_per_trial_s": (sweep_wall * slots - sum(sweep_train))
             / args.trials,
             "sequential_train_s": seq_train, "sweep_train_s": sweep_train,
+            "ray_alone_s": ray_fixed,
+            "ray_fixed_per_trial_s": sum(ray_fixed.values()) * slots / args.trials,
         }
     finally:
         if args.work is None:
@@ -139,7 +164,14 @@ def report(t: dict[str, Any]) -> str:
         f"| {t['sweep_overhead_per_trial_s']:.1f} |", "",
         f"Wall-time ratio (one after another / sweep): **{t['ratio']:.2f}**.", "",
         "Overhead per trial = (wall time x trials at a time - training time) / trials: the "
-        "time of a CPU slot that went to anything but training iterations.", ""])
+        "time of a CPU slot that went to anything but training iterations.", "",
+        *([f"Of the sweep's overhead, Ray's own fixed cost (measured alone in the same run: "
+           f"import {t['ray_alone_s']['import']:.1f} s, start {t['ray_alone_s']['start']:.1f} s,"
+           f" stop {t['ray_alone_s']['stop']:.1f} s, once per sweep) is "
+           f"{t['ray_fixed_per_trial_s']:.1f} s per trial; beyond `uavflow train`'s own "
+           f"start-up the sweep adds "
+           f"{t['sweep_overhead_per_trial_s'] - t['sequential_overhead_per_trial_s']:.1f} s per "
+           f"trial.", ""] if "ray_alone_s" in t else [])])
 
 
 if __name__ == "__main__":
