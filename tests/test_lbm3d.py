@@ -336,3 +336,70 @@ def test_a_body_in_fluid_at_rest_feels_no_force() -> None:
     solid[3:5, 3:6, 4:7] = True
     s = D3Q19Channel(solid, 0.7, (np.zeros(8), np.zeros(8)))
     assert np.abs(s.force_on()).max() < 1e-15
+
+
+def _plates(delta: float | None, h: int = 10, steps: int = 1500) -> tuple[np.ndarray, np.ndarray]:
+    """Flow between solid planes z = 0 and z = h + 1 (a mirror ground and top), the walls
+    ``delta`` of a link from the first fluid cells (None: half-way). The developed
+    profile across z in the middle section and the fluid cells' z."""
+    nx, ny = 40, 3
+    solid = np.zeros((h + 2, ny, nx), bool)
+    solid[0] = solid[-1] = True
+    u = 0.02
+    s = D3Q19Channel(solid, 0.8, (np.full(ny, u), np.zeros(ny)), ground="free-slip")
+    if delta is not None:
+        s.set_wall_distances(lambda x, c: np.full(len(x), delta))
+    s.initialise(np.full(s.shape, u), 0.0, 0.0)
+    s.step(steps)
+    _, ux, _, _ = s.moments()
+    return ux[1:-1, 1, nx // 2], np.arange(1, h + 1, dtype=float)
+
+
+@pytest.mark.parametrize("delta", [0.2, 0.8])
+def test_curved_walls_put_the_no_slip_wall_where_they_are_told(delta: float) -> None:
+    h = 10
+    z0, z1 = 1.0 - delta, h + delta  # the walls, delta of a link beyond the first fluid cells
+    prof, z = _plates(delta, h)
+    ref = (z - z0) * (z1 - z)
+    err = np.abs(prof / prof.mean() - ref / ref.mean()).max()
+    half, _ = _plates(None, h)
+    err_half = np.abs(half / half.mean() - ref / ref.mean()).max()
+    # Measured at h = 10: 1.7 % (delta 0.2) and 1.0 % (0.8), against 15 % and 9 % for
+    # half-way bounce-back; at h = 20, 0.42 % and 0.37 % (second order; the linear scheme's
+    # error depends on tau, as half-way's does: 0.21 % and 0.09 % on its own walls).
+    assert err < 0.02 and err_half > 5 * err, (err, err_half)
+
+
+def test_wall_distances_of_one_half_are_half_way_bounce_back() -> None:
+    nz, ny, nx = 6, 7, 9
+    solid = np.zeros((nz, ny, nx), bool)
+    solid[0, 4:, 3:6] = True  # on the z = 0 side and the top: links cross both mirrors
+    solid[3:5, :2, 6:8] = True
+    kw = {"sides": "free-slip", "top": "free-slip", "ground": "free-slip"}
+    a = D3Q19Channel(solid, 0.6, (np.full(ny, 0.02), np.zeros(ny)), **kw)
+    b = D3Q19Channel(solid, 0.6, (np.full(ny, 0.02), np.zeros(ny)), **kw)
+    seen = []
+
+    def half(x: np.ndarray, c: np.ndarray) -> np.ndarray:
+        seen.append((x + c).copy())
+        return np.full(len(x), 0.5)
+
+    b.set_wall_distances(half)
+    # Every link it asked about ends on a solid cell centre, or on its mirror image.
+    def unfold(v: np.ndarray, n: int) -> np.ndarray:
+        return np.where(v < 0, -1 - v, np.where(v >= n, 2 * n - 1 - v, v)).astype(int)
+
+    ends = np.concatenate(seen)
+    assert solid[unfold(ends[:, 2], nz), unfold(ends[:, 1], ny), ends[:, 0].astype(int)].all()
+    assert (ends[:, 2] < 0).any() and (ends[:, 1] >= ny).any()  # links through both mirrors
+    for s in (a, b):
+        _random_state(s, 3)
+    a.step(5)
+    b.step(5)
+    assert np.array_equal(a.f, b.f)
+    first = np.zeros_like(solid)
+    first[0, 4:, 3:6] = True
+    for body in (None, first):
+        np.testing.assert_allclose(b.force_on(body), a.force_on(body), rtol=1e-12, atol=1e-15)
+    with pytest.raises(ConfigError, match=r"in \(0, 1\]"):
+        b.set_wall_distances(lambda x, c: np.zeros(len(x)))

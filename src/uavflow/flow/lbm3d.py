@@ -12,7 +12,9 @@ ground and top, inlet and outlet ghost columns at equilibrium (inflow profile an
 density; density 1 and the last column's velocity), and the outflow sponge (a
 per-cell ``tau0`` and a relaxation towards the inflow equilibrium). Spanwise sides
 (the first and last z plane) are free-slip (specular reflection in z) or periodic.
-:meth:`D3Q19Channel.force_on` gives the force on a body by momentum exchange.
+:meth:`D3Q19Channel.force_on` gives the force on a body by momentum exchange;
+:meth:`D3Q19Channel.set_wall_distances` puts curved walls where they are (interpolated
+bounce-back) instead of half-way between a staircase's cells.
 
 One kernel, numba, serial (``parallel=False``): every cell is computed from the
 previous state only, so the result does not depend on the order of the loops.
@@ -26,7 +28,7 @@ record and as the centre-plane (z = 0) slice in the 2D contract.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,9 +145,33 @@ def _ghost(fin, q, z, y, inlet, uin_x, uin_y, ramp):
 
 
 @njit(**_JIT, inline="always")
+def _bounce(fin, kind, q, k, j, i, delta, periodic):
+    """Population ``q`` bounced back into fluid cell (k, j, i) off a wall ``delta`` of the
+    link away (Bouzidi, Firdaouss and Lallemand 2001, linear): half-way bounce-back at
+    0.5; below it, interpolated with the next cell away from the wall (half-way where
+    that cell is solid or off the lattice)."""
+    o = OPP[q]
+    if delta == 0.5:
+        return fin[o, k, j, i]
+    if delta > 0.5:
+        return (fin[o, k, j, i] + (2.0 * delta - 1.0) * fin[q, k, j, i]) / (2.0 * delta)
+    nz, ny, nx = kind.shape
+    k2 = k + CZ[q]
+    j2 = j + CY[q]
+    i2 = i + CX[q]
+    if periodic:
+        k2 = k2 % nz
+    if k2 < 0 or k2 >= nz or j2 < 0 or j2 >= ny or i2 < 0 or i2 >= nx or \
+            kind[k2, j2, i2] == SOLID:
+        return fin[o, k, j, i]
+    return 2.0 * delta * fin[o, k, j, i] + (1.0 - 2.0 * delta) * fin[o, k2, j2, i2]
+
+
+@njit(**_JIT, inline="always")
 def _pull_edge(fin, kind, q, k, j, i, uin_x, uin_y, ramp, top_noslip, periodic,
-               ground_noslip):
-    """Population ``q`` streamed into fluid cell (k, j, i) with the boundary rules."""
+               ground_noslip, links, row):
+    """Population ``q`` streamed into fluid cell (k, j, i) with the boundary rules;
+    ``links[row]`` the wall distances of its links to solids (``row`` < 0: all 0.5)."""
     nz, ny, nx = kind.shape
     zs = k - CZ[q]
     ys = j - CY[q]
@@ -172,6 +198,8 @@ def _pull_edge(fin, kind, q, k, j, i, uin_x, uin_y, ramp, top_noslip, periodic,
     if xs >= nx:
         return _ghost(fin, src, zs, ys, False, uin_x, uin_y, ramp)
     if kind[zs, ys, xs] == SOLID:
+        if row >= 0:
+            return _bounce(fin, kind, q, k, j, i, links[row, q], periodic)
         return fin[OPP[q], k, j, i]
     return fin[src, zs, ys, xs]
 
@@ -260,11 +288,11 @@ def _interior_run(fi, fo, tau0, sponge, k, j, i0, i1, rk, rzm, rzp, nx, c_smag, 
 
 @njit(**_JIT)
 def _edge_cell(fin, fo, kind, tau0, sponge, k, j, i, c, uin_x, uin_y, ramp, c_smag, target,
-               top_noslip, periodic, ground_noslip, fl):
+               top_noslip, periodic, ground_noslip, fl, links, row):
     """A fluid cell next to a boundary or solid: pulls with the boundary rules."""
     for q in range(1, Q):
         fl[q] = _pull_edge(fin, kind, q, k, j, i, uin_x, uin_y, ramp, top_noslip, periodic,
-                           ground_noslip)
+                           ground_noslip, links, row)
     _collide(fo, c, fin[0, k, j, i], fl[1], fl[2], fl[3], fl[4], fl[5], fl[6], fl[7],
              fl[8], fl[9], fl[10], fl[11], fl[12], fl[13], fl[14], fl[15], fl[16], fl[17],
              fl[18], tau0[k, j, i], c_smag, sponge[k, j, i] > 0.0, sponge[k, j, i], target)
@@ -272,7 +300,7 @@ def _edge_cell(fin, fo, kind, tau0, sponge, k, j, i, c, uin_x, uin_y, ramp, c_sm
 
 @njit(**_JIT)
 def _kernel(fin, fout, kind, tau0, sponge, uin_x, uin_y, ramp, c_smag, top_noslip, periodic,
-            ground_noslip):
+            ground_noslip, link_row, links):
     nz, ny, nx = kind.shape
     fi = fin.reshape((Q, nz * ny * nx))
     fo = fout.reshape((Q, nz * ny * nx))
@@ -306,18 +334,28 @@ def _kernel(fin, fout, kind, tau0, sponge, uin_x, uin_y, ramp, c_smag, top_nosli
                     continue
                 if kd == EDGE:
                     _edge_cell(fin, fo, kind, tau0, sponge, k, j, i, rk + i, uin_x, uin_y, ramp,
-                               c_smag, target, top_noslip, periodic, ground_noslip, fl)
+                               c_smag, target, top_noslip, periodic, ground_noslip, fl, links,
+                               link_row[k, j, i])
                 i += 1
 
 
 def step(
     fin: np.ndarray, fout: np.ndarray, kind: np.ndarray, tau0: np.ndarray, sponge: np.ndarray,
     uin_x: np.ndarray, uin_y: np.ndarray, ramp: float, smagorinsky: float, top_noslip: bool,
-    periodic: bool, ground_noslip: bool = True,
+    periodic: bool, ground_noslip: bool = True, link_row: np.ndarray | None = None,
+    links: np.ndarray | None = None,
 ) -> None:
-    """One fused stream+collide step from ``fin`` into ``fout`` (solid cells untouched)."""
+    """One fused stream+collide step from ``fin`` into ``fout`` (solid cells untouched);
+    ``link_row`` / ``links``: the wall distances of :meth:`D3Q19Channel.set_wall_distances`
+    (None: half-way bounce-back everywhere)."""
+    if link_row is None or links is None:
+        link_row, links = _no_links(kind.shape)
     _kernel(fin, fout, kind, tau0, sponge, uin_x, uin_y, float(ramp), smag_coeff(smagorinsky),
-            bool(top_noslip), bool(periodic), bool(ground_noslip))
+            bool(top_noslip), bool(periodic), bool(ground_noslip), link_row, links)
+
+
+def _no_links(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    return np.full(shape, -1, np.int32), np.full((1, Q), 0.5)
 
 
 # -- the solver object ------------------------------------------------------------------
@@ -374,6 +412,7 @@ class D3Q19Channel:
         self.f = equilibrium3d(np.ones(self.shape), zero, zero, zero)
         self._g = self.f.copy()
         self.steps = 0
+        self.link_row, self.links = _no_links(self.shape)
 
     @property
     def solid(self) -> np.ndarray:
@@ -396,7 +435,8 @@ class D3Q19Channel:
         """Advance ``n`` time steps with the inflow scaled by ``ramp``."""
         for _ in range(n):
             step(self.f, self._g, self.kind, self.tau0, self.sponge, self.uin_x, self.uin_y,
-                 ramp, self.smagorinsky, self.top_noslip, self.periodic, self.ground_noslip)
+                 ramp, self.smagorinsky, self.top_noslip, self.periodic, self.ground_noslip,
+                 self.link_row, self.links)
             self.f, self._g = self._g, self.f
         self.steps += n
 
@@ -412,6 +452,56 @@ class D3Q19Channel:
             out.append(u)
         return out[0], out[1], out[2], out[3]
 
+    def _solid_links(self) -> tuple[np.ndarray, list[tuple[np.ndarray, ...]]]:
+        """The fluid cells next to a solid ``(n, 3)`` (k, j, i) and, per direction q, the
+        pulls that come from a solid: (rows into those cells, the source cell's k, j, i,
+        and the signs (y, z) of a link's momentum mirrored back through free-slip planes)."""
+        nz, ny, nx = self.shape
+        cells = np.argwhere(self.kind == EDGE)
+        k, j, i = cells.T
+        out: list[tuple[np.ndarray, ...]] = [()]
+        for q in range(1, Q):
+            zs, ys, xs = k - CZ[q], j - CY[q], i - CX[q]
+            ok = (xs >= 0) & (xs < nx)
+            ok &= (ys >= 0) | (not self.ground_noslip)
+            ok &= (ys < ny) | (not self.top_noslip)
+            sy = np.where((ys < 0) | (ys >= ny), -1, 1)
+            ys = np.clip(ys, 0, ny - 1)
+            if self.periodic:
+                sz = np.ones_like(zs)
+                zs = zs % nz
+            else:
+                sz = np.where((zs < 0) | (zs >= nz), -1, 1)
+                zs = np.clip(zs, 0, nz - 1)
+            xs = np.clip(xs, 0, nx - 1)
+            hit = ok & (self.kind[zs, ys, xs] == SOLID)
+            rows = np.flatnonzero(hit)
+            out.append((rows, zs[rows], ys[rows], xs[rows], sy[rows], sz[rows]))
+        return cells, out
+
+    def set_wall_distances(self, distance: Callable[[np.ndarray, np.ndarray], np.ndarray]
+                           ) -> None:
+        """Curved walls: bounce back off the true surface instead of half-way (Bouzidi,
+        Firdaouss and Lallemand 2001, linear interpolation). ``distance(x, c)`` gives, for
+        fluid cell centres ``x`` ``(n, 3)`` (x, y, z in cell units: cell (k, j, i) is at
+        (i, j, k)) and link vectors ``c`` ``(n, 3)`` pointing at a solid cell centre (across
+        a free-slip plane: at its mirror image, unfolded), the fraction in (0, 1] of the link
+        at which the wall lies; 0.5 everywhere is half-way bounce-back."""
+        cells, per_q = self._solid_links()
+        links = np.full((max(len(cells), 1), Q), 0.5)
+        for q in range(1, Q):
+            rows = per_q[q][0]
+            if rows.size:
+                x = cells[rows][:, ::-1].astype(float)
+                c = np.broadcast_to(-np.array((CX[q], CY[q], CZ[q]), float), x.shape)
+                d = np.asarray(distance(x, c), float)
+                if d.shape != rows.shape or not np.all((d > 0) & (d <= 1)):
+                    raise ConfigError("wall distances must be one per link, in (0, 1]")
+                links[rows, q] = d
+        self.link_row = np.full(self.shape, -1, np.int32)
+        self.link_row[tuple(cells.T)] = np.arange(len(cells), dtype=np.int32)
+        self.links = links
+
     def force_on(self, body: np.ndarray | None = None) -> np.ndarray:
         """Force ``(Fx, Fy, Fz)``, lattice units, the fluid exerts on the solid cells
         ``body`` (a boolean ``(nz, ny, nx)`` mask; default every solid cell) over the next
@@ -422,6 +512,8 @@ class D3Q19Channel:
         mirrored back onto the body, so a body cut by mirror planes gets the force on its
         part on this side. A no-slip ground or top is not part of any body."""
         body = self.solid if body is None else np.asarray(body, dtype=bool) & self.solid
+        if np.any(self.link_row >= 0):
+            return self._force_curved(body)
         nz, ny, nx = self.shape
         # Where a link's target lies, per axis: (padded indices, body indices, sign of the
         # momentum's component along that axis once mirrored back onto the body).
@@ -448,6 +540,38 @@ class D3Q19Channel:
                 if hits.any():
                     force += 2.0 * self.f[q][hits].sum() * np.array(
                         (CX[q], sy * CY[q], sz * CZ[q]), float)
+        return force
+
+    def _force_curved(self, body: np.ndarray) -> np.ndarray:
+        """:meth:`force_on` with the wall distances of :meth:`set_wall_distances`: each link
+        hands the body ``c_o (f_o(x) + f_q(x))``, what went towards the wall (direction
+        o = -q) and what the interpolated bounce-back returns."""
+        cells, per_q = self._solid_links()
+        f, (nz, ny, nx) = self.f, self.shape
+        force = np.zeros(3)
+        for q in range(1, Q):
+            rows, zs, ys, xs, sy, sz = per_q[q]
+            keep = body[zs, ys, xs]
+            rows, sy, sz = rows[keep], sy[keep], sz[keep]
+            if not rows.size:
+                continue
+            k, j, i = cells[rows].T
+            o = OPP[q]
+            d = self.links[self.link_row[k, j, i], q]
+            out = f[o, k, j, i]
+            k2, j2, i2 = k + CZ[q], j + CY[q], i + CX[q]
+            if self.periodic:
+                k2 = k2 % nz
+            inside = (k2 >= 0) & (k2 < nz) & (j2 >= 0) & (j2 < ny) & (i2 >= 0) & (i2 < nx)
+            k2, j2, i2 = (np.clip(a, 0, n - 1) for a, n in ((k2, nz), (j2, ny), (i2, nx)))
+            inside &= self.kind[k2, j2, i2] != SOLID
+            back = np.where(
+                d >= 0.5, (out + (2.0 * d - 1.0) * f[q, k, j, i]) / (2.0 * d),
+                np.where(inside, 2.0 * d * out + (1.0 - 2.0 * d) * f[o, k2, j2, i2], out))
+            back = np.where(d == 0.5, out, back)
+            m = out + back
+            force += np.array((CX[o] * m.sum(), CY[o] * (sy * m).sum(),
+                               CZ[o] * (sz * m).sum()))
         return force
 
 
