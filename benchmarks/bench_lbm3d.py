@@ -24,6 +24,9 @@ Parts (all by default; pick with --parts):
   waves); extrapolated to D -> infinity from the three finest grids at their observed
   order. Reference: Schiller and Naumann's correlation 24/Re (1 + 0.15 Re^0.687), which
   the resolved simulations of Johnson and Patel (1999) agree with at this Re; goal 5 %.
+- ``sphere-curved``: the same with the wall where the sphere is: interpolated bounce-back
+  (:meth:`D3Q19Channel.set_wall_distances`, Bouzidi et al. 2001) at the exact distance of
+  the sphere's surface along each link, instead of half-way between the staircase's cells.
 
 The machine is shared: every timing comes with the load average and CPU time next to
 wall time; the extrapolation uses CPU time (what the run takes on an idle core).
@@ -228,9 +231,24 @@ def schiller_naumann(re: float) -> float:
     return 24.0 / re * (1.0 + 0.15 * re ** 0.687)
 
 
-def sphere_quarter(d: int, u: float, re: float, width: float = 4.0):
+def sphere_wall_distance(centre: tuple[float, float, float], radius: float):
+    """For :meth:`D3Q19Channel.set_wall_distances`: where along each link (from a fluid cell
+    centre ``x`` by ``c``) the sphere's surface is, as a fraction of the link."""
+    ctr = np.asarray(centre, float)
+
+    def distance(x: np.ndarray, c: np.ndarray) -> np.ndarray:
+        rel = x - ctr
+        cc, cr = (c * c).sum(axis=1), (c * rel).sum(axis=1)
+        disc = np.maximum(cr * cr - cc * ((rel * rel).sum(axis=1) - radius ** 2), 0.0)
+        return np.clip((-cr - np.sqrt(disc)) / cc, 1e-6, 1.0)  # the first crossing
+
+    return distance
+
+
+def sphere_quarter(d: int, u: float, re: float, width: float = 4.0, curved: bool = False):
     """The quarter-domain sphere case at ``d`` cells per diameter, inflow ``u`` (lattice),
-    ``width`` diameters from the centre to the ground and to the far side."""
+    ``width`` diameters from the centre to the ground and to the far side; ``curved``:
+    bounce back off the true surface (:func:`sphere_wall_distance`)."""
     from uavflow.flow.lbm3d import D3Q19Channel
 
     nz = ny = round(width * d)
@@ -245,14 +263,17 @@ def sphere_quarter(d: int, u: float, re: float, width: float = 4.0):
     s = D3Q19Channel(solid, tau, (np.full(ny, u), np.zeros(ny)), top="free-slip",
                      sides="free-slip", ground="free-slip",
                      sponge=np.broadcast_to(sponge, (nz, ny, nx)))
+    if curved:
+        s.set_wall_distances(sphere_wall_distance((4 * d - 0.5, ny - 0.5, -0.5), d / 2))
     s.initialise(np.full(s.shape, u), np.zeros(s.shape), np.zeros(s.shape))
     return s, tau
 
 
-def run_sphere(d: int, u: float, lengths: float, width: float = 4.0) -> dict:
+def run_sphere(d: int, u: float, lengths: float, width: float = 4.0,
+               curved: bool = False) -> dict:
     """One sphere run: C_d every 0.25 D/U for ``lengths`` D/U, its mean over the last 5."""
     ref = schiller_naumann(SPHERE_RE)
-    s, tau = sphere_quarter(d, u, SPHERE_RE, width)
+    s, tau = sphere_quarter(d, u, SPHERE_RE, width, curved)
     area = np.pi * d * d / 4.0
     every = max(1, round(0.25 * d / u))
     n = round(lengths * d / u / every)
@@ -272,15 +293,17 @@ def run_sphere(d: int, u: float, lengths: float, width: float = 4.0) -> dict:
            "drift_last_5": max(last5) - min(last5), "d_volume_equivalent": d_eq,
            "cd_volume_equivalent": cd * (d / d_eq) ** 2, "cpu_s": cpu, "wall_s": wall,
            "load_before": before, "load_after": load(), "t": times, "cd_t": cds}
-    print(f"sphere D = {d} cells, walls {width:g} D away: Cd = {cd:.4f} ({cd / ref - 1:+.2%} of "
+    row["curved"] = curved
+    print(f"sphere D = {d} cells{' (curved walls)' if curved else ''}, walls {width:g} D away: "
+          f"Cd = {cd:.4f} ({cd / ref - 1:+.2%} of "
           f"{ref:.4f}), drift over the last 5 D/U {row['drift_last_5']:.1e}; {s.steps} steps, "
           f"{cpu:.0f} s CPU, {wall:.0f} s wall, load {before}")
     return row
 
 
-def bench_sphere(diameters: list[int], u: float, lengths: float) -> dict:
+def bench_sphere(diameters: list[int], u: float, lengths: float, curved: bool = False) -> dict:
     ref = schiller_naumann(SPHERE_RE)
-    rows = [run_sphere(d, u, lengths) for d in diameters]
+    rows = [run_sphere(d, u, lengths, curved=curved) for d in diameters]
     facts = {"re": SPHERE_RE, "reference": ref, "goal": SPHERE_GOAL, "lengths": lengths,
              "rows": rows, "meets_goal": abs(rows[-1]["error"]) <= SPHERE_GOAL}
     sphere_fits(facts)
@@ -337,7 +360,8 @@ def first_order(rows: list[dict]) -> dict:
     return {"from": [d2, d3], "order": 1.0, "cd": (d3 * c3 - d2 * c2) / (d3 - d2)}
 
 
-def _figure_sphere(rows: list[dict], ref: float, extrapolated: dict | None) -> None:
+def _figure_sphere(rows: list[dict], ref: float, extrapolated: dict | None,
+                   curved: list[dict] | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -357,6 +381,13 @@ def _figure_sphere(rows: list[dict], ref: float, extrapolated: dict | None) -> N
     axes[1].plot([1 / r["d"] for r in rows], [r["cd"] for r in rows], "o-", label="nominal D")
     axes[1].plot([1 / r["d"] for r in rows], [r["cd_volume_equivalent"] for r in rows], "s--",
                  label="volume-equivalent D")
+    if curved:
+        axes[1].plot([1 / r["d"] for r in curved], [r["cd"] for r in curved], "^-",
+                     color="C3", label="curved walls (interpolated bounce-back)")
+        for n, r in enumerate(curved):
+            axes[0].plot(r["t"], r["cd_t"], "--", lw=1, color=f"C{n}",
+                         label=f"D = {r['d']}, curved walls")
+        axes[0].legend(fontsize=7, ncol=2)
     if extrapolated:
         p, cd_inf = extrapolated["order"], extrapolated["cd"]
         a = (rows[-1]["cd"] - cd_inf) * rows[-1]["d"] ** p
@@ -464,10 +495,34 @@ def write_markdown(facts: dict) -> None:
                       f"{w['width']:g} D away instead of {w['base_width']:g} D, C_d = "
                       f"{w['cd']:.4f} ({w['change']:+.2%}): the slip channel's walls are not "
                       "what keeps the drag high."]
+        if "sphere_curved" in facts:
+            g = facts["sphere_curved"]
+            lines += ["", "### The same with curved walls", "",
+                      "Interpolated bounce-back (Bouzidi, Firdaouss and Lallemand 2001, "
+                      "linear; `D3Q19Channel.set_wall_distances`): each link from a fluid "
+                      "cell into the sphere bounces back off the sphere's surface at its "
+                      "exact distance along the link, instead of half-way between the "
+                      "staircase's cells. Everything else as above.", "",
+                      "| D (cells) | tau | C_d | error | drift, last 5 D/U | CPU |",
+                      "|---|---|---|---|---|---|"]
+            for r in g["rows"]:
+                lines.append(f"| {r['d']} | {r['tau']:.4f} | {r['cd']:.4f} | "
+                             f"{r['error']:+.2%} | {r['drift_last_5']:.1e} | "
+                             f"{r['cpu_s'] / 60:.1f} min |")
+            last = g["rows"][-1]
+            lines += ["", f"With curved walls at D = {last['d']} cells the drag is "
+                      f"{last['error']:+.2%} off the reference: the goal ({g['goal']:.0%}) is "
+                      f"{'met' if g['meets_goal'] else 'missed'} on the finest grid."]
+            if "extrapolated" in g:
+                x = g["extrapolated"]
+                lines += [f"Observed order from D = {', '.join(str(d) for d in x['from'])}: "
+                          f"{x['order']:.2f} (the scheme's formal order is 2), extrapolated "
+                          f"C_d = {x['cd']:.4f} ({x['error']:+.2%})."]
         lines += ["", "![sphere drag](lbm3d_sphere.png)", ""]
     if "sphere" in facts:
         _figure_sphere(facts["sphere"]["rows"], facts["sphere"]["reference"],
-                       facts["sphere"].get("extrapolated"))
+                       facts["sphere"].get("extrapolated"),
+                       facts.get("sphere_curved", {}).get("rows"))
     (RESULTS / "lbm3d.md").write_text("\n".join(lines) + "\n")
     (RESULTS / "lbm3d.json").write_text(json.dumps(facts, indent=2, default=str) + "\n")
 
@@ -475,8 +530,10 @@ def write_markdown(facts: dict) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", nargs="+",
-                    default=["speed", "record", "check", "sphere", "sphere-walls"],
-                    choices=["speed", "record", "check", "sphere", "sphere-walls"])
+                    default=["speed", "record", "check", "sphere", "sphere-walls",
+                             "sphere-curved"],
+                    choices=["speed", "record", "check", "sphere", "sphere-walls",
+                             "sphere-curved"])
     ap.add_argument("--steps", type=int, default=20, help="steps per timed round (speed)")
     ap.add_argument("--rounds", type=int, default=3, help="timed rounds, median (speed)")
     ap.add_argument("--frames", type=int, default=10, help="frames of the record part")
@@ -504,8 +561,12 @@ def main() -> None:
         facts["sphere"] = bench_sphere(args.diameters, args.sphere_u, args.lengths)
     if "sphere-walls" in args.parts:
         facts["sphere"]["walls"] = bench_sphere_walls(facts["sphere"], args.sphere_width)
-    if "sphere" in facts:
-        sphere_fits(facts["sphere"])
+    if "sphere-curved" in args.parts:
+        facts["sphere_curved"] = bench_sphere(args.diameters, args.sphere_u, args.lengths,
+                                              curved=True)
+    for key in ("sphere", "sphere_curved"):
+        if key in facts:
+            sphere_fits(facts[key])
     write_markdown(facts)
     print(f"wrote {RESULTS / 'lbm3d.md'}")
 
