@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -230,3 +231,22 @@ def test_anneal_lr_follows_the_run_length(flow_file, tmp_path):
     base = trainer.config.agent.lr
     assert lrs[0] == pytest.approx(base) and len(lrs) >= 2
     assert all(b < a for a, b in zip(lrs, lrs[1:], strict=False)), lrs
+
+
+def test_the_commit_is_the_code_s_wherever_the_command_runs(tmp_path, monkeypatch):
+    import subprocess
+
+    import uavflow
+    from uavflow.runs.trainer import git_commit
+    from uavflow.sweeps.report import git_commit as report_commit
+
+    src = Path(uavflow.__file__).resolve().parent
+    head = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True,
+                          text=True)
+    monkeypatch.chdir(tmp_path)  # not a git checkout
+    if head.returncode:  # installed outside a checkout: nothing to name
+        assert git_commit() is None and report_commit() == "unknown"
+        return
+    sha = head.stdout.strip()
+    assert git_commit().split("+")[0] == sha
+    assert sha.startswith(report_commit().split("+")[0])

@@ -192,13 +192,18 @@ def create_run_dir(prepared: Prepared, runs_dir: str | Path, argv: list[str] | N
     return run_dir
 
 
-def _git_commit() -> str | None:
+def git_commit(short: bool = False, ignore: tuple[str, ...] = ()) -> str | None:
+    """The commit of the checkout uavflow's code runs from (wherever the command is run),
+    ``+dirty`` when it has changes outside ``ignore`` (folders from the repository's top,
+    whose changes are results, not code); None outside a git checkout."""
     here = Path(__file__).resolve().parent
+    git = ["git", "-C", str(here)]
     try:
-        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=5, check=True)
-        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain"],
-                               capture_output=True, text=True, timeout=5).stdout.strip()
+        out = subprocess.run([*git, "rev-parse", *(["--short"] if short else []), "HEAD"],
+                             capture_output=True, text=True, timeout=5, check=True)
+        spec = ["--", ":(top)", *(f":(top,exclude){d}" for d in ignore)] if ignore else []
+        dirty = subprocess.run([*git, "status", "--porcelain", *spec], capture_output=True,
+                               text=True, timeout=5).stdout.strip()
         return out.stdout.strip() + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return None
@@ -214,7 +219,7 @@ def collect_facts(config: RunConfig) -> dict[str, Any]:
     return {
         "python": sys.version.split()[0], "platform": platform.platform(),
         "host": platform.node(), "cpu_count": os.cpu_count(), "packages": versions,
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(),
         "threads": {"torch_threads": config.training.threads,
                     "torch_interop_threads": torch.get_num_interop_threads(),
                     "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),

@@ -16,7 +16,6 @@ import hashlib
 import json
 import os
 import platform
-import subprocess
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -241,16 +240,11 @@ class Cell:
 
 
 def git_commit() -> str:
-    """The checkout's commit (``+dirty`` when code, not results or figures, changed)."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
-                                ".", ":!benchmarks/results", ":!docs/figures"],
-                               capture_output=True, text=True, check=True).stdout.strip()
-        return out + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+    """The commit of the code making the report (``+dirty`` when code, not results or
+    figures, changed), wherever the command is run."""
+    from uavflow.runs.trainer import git_commit as commit
+
+    return commit(short=True, ignore=("benchmarks/results", "docs/figures")) or "unknown"
 
 
 def machine() -> str:
