@@ -84,7 +84,8 @@ episode noise only; the plan and its decision rules, written before the runs:
 
 """
     if missing:
-        text += ("Not in the table yet, B's parts " + ", ".join(f"`{m}`" for m in missing)
+        parts = "parts" if len(missing) > 1 else "part"
+        text += (f"Not in the table yet, B's {parts} " + ", ".join(f"`{m}`" for m in missing)
                  + " (`examples/sweeps/<part>.yaml`).\n\n")
     text += "### The authors' schedule (experiment A, the `authors` agent preset)\n\n"
     if authors:
