@@ -403,3 +403,39 @@ def test_wall_distances_of_one_half_are_half_way_bounce_back() -> None:
         np.testing.assert_allclose(b.force_on(body), a.force_on(body), rtol=1e-12, atol=1e-15)
     with pytest.raises(ConfigError, match=r"in \(0, 1\]"):
         b.set_wall_distances(lambda x, c: np.zeros(len(x)))
+
+
+def test_force_with_curved_walls_is_the_momentum_of_the_interpolated_links() -> None:
+    nz, ny, nx = 6, 7, 9
+    solid = np.zeros((nz, ny, nx), bool)
+    solid[0, 4:, 3:6] = True  # on the z = 0 side and the top: links cross both mirrors
+    solid[3:5, 2:4, 5:7] = True
+    s = D3Q19Channel(solid, 0.6, (np.full(ny, 0.02), np.zeros(ny)), top="free-slip",
+                     ground="free-slip")
+    rng = np.random.default_rng(4)
+    s.set_wall_distances(lambda x, c: rng.uniform(0.05, 1.0, len(x)))
+    _random_state(s, 5)
+    f = s.f
+    total = np.zeros(3)
+    for k, j, i in zip(*np.nonzero(~solid), strict=True):
+        for q in range(1, len(CX)):  # q arrives at (k, j, i) from x - c_q
+            kz, jy, ix = k - CZ[q], j - CY[q], i - CX[q]
+            sign = np.ones(3)
+            if jy >= ny or jy < 0:
+                jy, sign[1] = min(max(jy, 0), ny - 1), -1.0
+            if not 0 <= kz < nz:
+                kz, sign[2] = min(max(kz, 0), nz - 1), -1.0
+            if not 0 <= ix < nx or not solid[kz, jy, ix]:
+                continue
+            o, d = OPP[q], s.links[s.link_row[k, j, i], q]
+            k2, j2, i2 = k + CZ[q], j + CY[q], i + CX[q]
+            if d >= 0.5:
+                back = (f[o, k, j, i] + (2 * d - 1) * f[q, k, j, i]) / (2 * d)
+            elif 0 <= k2 < nz and 0 <= j2 < ny and 0 <= i2 < nx and not solid[k2, j2, i2]:
+                back = 2 * d * f[o, k, j, i] + (1 - 2 * d) * f[o, k2, j2, i2]
+            else:
+                back = f[o, k, j, i]
+            c = np.array((CX[o], CY[o], CZ[o]), float) * sign
+            total += (f[o, k, j, i] + back) * c
+    np.testing.assert_allclose(s.force_on(), total, rtol=1e-12, atol=1e-15)
+    assert np.abs(total).sum() > 0

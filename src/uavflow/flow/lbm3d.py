@@ -354,6 +354,15 @@ def step(
             bool(top_noslip), bool(periodic), bool(ground_noslip), link_row, links)
 
 
+@njit(**_JIT)
+def _bounced(fin, kind, q, k, j, i, delta, periodic):
+    """:func:`_bounce` for each link (cells ``k, j, i``, wall distances ``delta``)."""
+    out = np.empty(k.size)
+    for n in range(k.size):
+        out[n] = _bounce(fin, kind, q, k[n], j[n], i[n], delta[n], periodic)
+    return out
+
+
 def _no_links(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     return np.full(shape, -1, np.int32), np.full((1, Q), 0.5)
 
@@ -547,7 +556,6 @@ class D3Q19Channel:
         hands the body ``c_o (f_o(x) + f_q(x))``, what went towards the wall (direction
         o = -q) and what the interpolated bounce-back returns."""
         cells, per_q = self._solid_links()
-        f, (nz, ny, nx) = self.f, self.shape
         force = np.zeros(3)
         for q in range(1, Q):
             rows, zs, ys, xs, sy, sz = per_q[q]
@@ -555,21 +563,11 @@ class D3Q19Channel:
             rows, sy, sz = rows[keep], sy[keep], sz[keep]
             if not rows.size:
                 continue
-            k, j, i = cells[rows].T
+            k, j, i = np.ascontiguousarray(cells[rows].T)
             o = OPP[q]
             d = self.links[self.link_row[k, j, i], q]
-            out = f[o, k, j, i]
-            k2, j2, i2 = k + CZ[q], j + CY[q], i + CX[q]
-            if self.periodic:
-                k2 = k2 % nz
-            inside = (k2 >= 0) & (k2 < nz) & (j2 >= 0) & (j2 < ny) & (i2 >= 0) & (i2 < nx)
-            k2, j2, i2 = (np.clip(a, 0, n - 1) for a, n in ((k2, nz), (j2, ny), (i2, nx)))
-            inside &= self.kind[k2, j2, i2] != SOLID
-            back = np.where(
-                d >= 0.5, (out + (2.0 * d - 1.0) * f[q, k, j, i]) / (2.0 * d),
-                np.where(inside, 2.0 * d * out + (1.0 - 2.0 * d) * f[o, k2, j2, i2], out))
-            back = np.where(d == 0.5, out, back)
-            m = out + back
+            # What the kernel's next pull bounces back, from the same state.
+            m = self.f[o, k, j, i] + _bounced(self.f, self.kind, q, k, j, i, d, self.periodic)
             force += np.array((CX[o] * m.sum(), CY[o] * (sy * m).sum(),
                                CZ[o] * (sz * m).sum()))
         return force
