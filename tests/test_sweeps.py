@@ -636,6 +636,17 @@ def test_report_against_the_optimal_reference(tiny_sweep, tmp_path, monkeypatch)
     assert pooled["trials"] == 1 and pooled["classes"] == ref["classes"]
     assert "## Against the optimal reference" in (tmp_path / "rep" / "report.md").read_text()
     assert list((tmp_path / "cache" / "reference").glob("*.npz"))  # computed once, cached
+    again = uavflow(*args, timeout=240)  # the cached baselines and tests are reused
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert json.loads(again.stdout)["cells"] == doc["cells"]
+
+
+def test_the_paper_column_only_beside_the_paper_kind_of_task():
+    from uavflow.sweeps.report import Cell, main_table
+
+    rows = main_table([Cell("PPO", "ppo", []), Cell("PPO", "ppo", [], env_kind="urban3d")], [])
+    assert rows[2] == "| PPO | 0 | - | not run | not run | 75.6 | 18.6 | | |"
+    assert rows[3] == "| PPO | 0 | - | not run | not run | - | - | | |"  # 3D: not the paper's
 
 
 def test_report_of_something_that_is_not_a_sweep(tmp_path):

@@ -237,6 +237,13 @@ class Cell:
     overrides: dict[str, Any] = field(default_factory=dict)
     flow: str | None = None
     trials: list[str] = field(default_factory=list)
+    env_kind: str = "urban"
+
+    @property
+    def paper(self) -> tuple[float, float] | None:
+        """The paper's (SR %, CR %) of this agent; None off the paper's kind of task (the 2D
+        urban env): a 3D or Zermelo cell has no figure in the paper to stand beside."""
+        return PAPER.get(self.algo) if self.env_kind == "urban" else None
 
 
 def git_commit() -> str:
@@ -260,7 +267,7 @@ def main_table(cells: list[Cell], baselines: list[dict[str, Any]]) -> list[str]:
         "|---|---:|---:|---|---|---:|---:|---|---|",
     ]
     for cell in cells:
-        paper = PAPER.get(cell.algo, ("-", "-"))
+        paper = cell.paper or ("-", "-")
         mine = sorted(cell.rows, key=lambda r: r["seed"])
         if not mine:
             lines.append(f"| {cell.label} | 0 | - | not run | not run | {paper[0]} | "
@@ -462,7 +469,7 @@ def reference_analyses(cells: list[Cell], progress: Progress | None = None
         table = {"outcome": np.concatenate([np.asarray(t["outcome"], str) for t in trajs]),
                  "steps": np.concatenate([np.asarray(t["length"], np.int64) for t in trajs])}
         out.append((cell, compare(pooled_ref, table)))
-    if not every or not all(_same_episodes(every[0][2], ep) for _, _, ep in every[1:]):
+    if not every or not all(_same_draws(every[0][2], ep) for _, _, ep in every[1:]):
         return out, None
     ref = every[0][0]
     cls = proven_classes(ref, [np.asarray(t["outcome"], str) for _, t, _ in every])
@@ -470,7 +477,8 @@ def reference_analyses(cells: list[Cell], progress: Progress | None = None
                  "reference_classes": class_counts(ref["class"]), "classes": class_counts(cls)}
 
 
-def _same_episodes(a: Any, b: Any) -> bool:
+def _same_draws(a: Any, b: Any) -> bool:
+    """Two episode sets with the same starts, targets, headings and frames."""
     import numpy as np
 
     return all(np.array_equal(getattr(a, k), getattr(b, k))
@@ -651,8 +659,8 @@ def cells_json(cells: list[Cell], baselines: list[dict[str, Any]]) -> dict[str, 
         rows = sorted(c.rows, key=lambda r: r["seed"])
         entry: dict[str, Any] = {"label": c.label, "algo": c.algo, "overrides": c.overrides,
                                  "flow": c.flow, "trials": c.trials,
-                                 "paper": dict(zip(("success", "crash"), PAPER[c.algo],
-                                                   strict=True)) if c.algo in PAPER else None,
+                                 "paper": dict(zip(("success", "crash"), c.paper, strict=True))
+                                 if c.paper else None,
                                  "runs": [row_json(r) for r in rows]}
         if rows:
             entry.update(seeds=[r["seed"] for r in rows],
@@ -727,7 +735,8 @@ def _trial_cells(docs: list[dict[str, Any]], folders: list[Path]
                 key = json.dumps([t["algo"], overrides, t["flow"]], sort_keys=True)
             cell = cells.setdefault(key, Cell(_cell_label(t["algo"], t["overrides"], t["flow"],
                                                           many_flows), t["algo"], [],
-                                              overrides, t["flow"]))
+                                              overrides, t["flow"],
+                                              env_kind=t["config"].get("env_kind", "urban")))
             if doc["name"] not in names.setdefault(key, []):
                 names[key].append(doc["name"])
             cell.trials.append(t["id"] if not many else f"{doc['name']}/{t['id']}")
