@@ -100,7 +100,7 @@ def bench_speed(steps: int, rounds: int) -> dict:
     cells = rows[0]["cells"]
     step_cpu = cells / (rows[0]["mlups_cpu"] * 1e6)
     output_cpu = max(0.0, (total - 3 * lat.steps_per_frame * step_cpu) / 4)
-    frames = sum(n for _, n in cfg.records)
+    frames = 300  # the goal's record: one record of 300 frames after the spin-up
     n_steps = lat.spinup_steps + (frames - 1) * lat.steps_per_frame
     predicted = n_steps * step_cpu + frames * output_cpu
     nx = round((cfg.window[1] - cfg.window[0]) * cfg.output_resolution) + 1
@@ -125,7 +125,8 @@ def bench_speed(steps: int, rounds: int) -> dict:
 def bench_record(frames: int, spinup: float) -> dict:
     out = Path(tempfile.mkdtemp(prefix="uavflow-bench3d-"))
     cmd = [sys.executable, "-c", "from uavflow.cli import main; main()", "flow", "generate",
-           "-c", "urban3d", "--frames", str(frames), "--spinup", str(spinup), "--out", str(out),
+           "-c", "urban3d", "-O", f'records=[["",{frames}]]', "--spinup", str(spinup),
+           "--out", str(out),
            "--no-progress", "--json"]
     before = load()
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -167,8 +167,14 @@ def urban3d_files(tmp_path_factory) -> list:
 
 
 def test_urban3d_writes_a_3d_record_and_its_centre_plane_slice(urban3d_files) -> None:
-    vol_path, slice_path = urban3d_files
-    assert (vol_path.name, slice_path.name) == ("urban3d.nc", "urban3d_slice.nc")
+    vol_path, slice_path, held_path, held_slice_path = urban3d_files
+    assert [p.name for p in urban3d_files] == ["urban3d_train.nc", "urban3d_train_slice.nc",
+                                               "urban3d_heldout.nc", "urban3d_heldout_slice.nc"]
+    # the held-out record is the same flow's next frames, as in 2D
+    held = open_flow3d(held_path)
+    train_t = open_flow3d(vol_path).time
+    assert held.nt == 3 and held.time[0] == pytest.approx(train_t[-1] + (train_t[1] - train_t[0]))
+    assert open_flow(held_slice_path).nt == 3
     vol, cut = open_flow3d(vol_path), open_flow(slice_path)
     assert vol.u.shape == (3, 17, 13, 25) and vol.u.dtype == np.float32
     np.testing.assert_allclose(vol.obstacles[:, [0, 1, 4, 5]], np.array(PAPER_BOXES)[:, :4])
@@ -191,6 +197,7 @@ def test_urban3d_regenerates_bit_for_bit(urban3d_files, tmp_path) -> None:
     assert np.array_equal(open_flow3d(again[0]).w, open_flow3d(urban3d_files[0]).w)
     cfg = Urban3DConfig.from_json(open_flow3d(again[0]).attrs["generator_config"])
     assert cfg == urban3d_config(_tiny3d())
+    assert (cfg.smagorinsky, [s for s, _ in cfg.records]) == (0.1, ["train", "heldout"])
 
 
 def test_bad_3d_records_are_refused_with_one_line(urban3d_files, tmp_path) -> None:
@@ -236,13 +243,13 @@ def test_cli_generates_urban3d(tmp_path) -> None:
                                    "-O", "output_resolution=2", "--out", str(tmp_path),
                                    "--no-progress", "--json"])
     assert res.exit_code == 0, res.output
-    vol = open_flow3d(tmp_path / "urban3d.nc")
+    vol = open_flow3d(tmp_path / "urban3d_train.nc")
     assert vol.periodic_z and vol.nt == 2 and vol.z.size == 9
-    assert open_flow(tmp_path / "urban3d_slice.nc").nt == 2
-    res = CliRunner().invoke(app, ["flow", "info", str(tmp_path / "urban3d.nc")])
+    assert open_flow(tmp_path / "urban3d_train_slice.nc").nt == 2
+    res = CliRunner().invoke(app, ["flow", "info", str(tmp_path / "urban3d_train.nc")])
     assert res.exit_code == 0, res.output
     assert "13 x 7 x 9" in res.output and "z in [-0.5, 0.5]" in res.output  # the boxes
-    res = CliRunner().invoke(app, ["flow", "info", str(tmp_path / "urban3d.nc"), "--json"])
+    res = CliRunner().invoke(app, ["flow", "info", str(tmp_path / "urban3d_train.nc"), "--json"])
     assert '"nz": 9' in res.output and '"periodic_time": false' in res.output
 
 

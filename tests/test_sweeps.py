@@ -695,6 +695,12 @@ def test_the_example_specs_are_valid(flow):
     decline += separate
     for t in ablation + tuned + authors + decline:
         assert t.run_spec["env"]["preset"] == "paper"
+    # Issue 15: the slice of the 3D flow in 2D, and 3D navigation, on generated record pairs
+    slice3d = expand_trials(load_spec(root / "slice3d.yaml"), ["slice3d"])
+    urban3d = expand_trials(load_spec(root / "urban3d.yaml"), ["urban3d"])
+    assert len(slice3d) == len(urban3d) == 6
+    assert all("env_kind" not in t.run_spec for t in slice3d)
+    assert all(t.run_spec["env_kind"] == "urban3d" for t in urban3d)
     from uavflow.sweeps.tune import corners, load_tune_spec
 
     search = load_tune_spec(root / "tune_ppo.yaml")

@@ -110,7 +110,8 @@ def generate(
     case: str = typer.Option("urban", "--case", "-c",
                              help="Generator case: urban (the default flow: train + held-out "
                                   "records), cylinder (Schäfer & Turek 2D-2 validation), "
-                                  "urban3d (D3Q19: a 3D record and its z = 0 slice), or "
+                                  "urban3d (D3Q19: train + held-out 3D records and their "
+                                  "z = 0 slices), or "
                                   "another registered case (see --list)."),
     list_cases: bool = typer.Option(False, "--list", help="List the generator cases and exit."),
     out: Path = typer.Option(Path("."), "--out", "-o",

@@ -615,8 +615,8 @@ def cylinder(options: CaseOptions) -> Iterator[tuple[str, xr.Dataset]]:
                             threads=options.threads, command=options.command)
 
 
-@register_case("urban3d", "The paper's two buildings as boxes in a 3D boundary layer (D3Q19): a "
-                         "3D record and its z = 0 slice in the 2D contract.")
+@register_case("urban3d", "The paper's two buildings as boxes in a 3D boundary layer (D3Q19): "
+                         "train + held-out 3D records and their z = 0 slices (2D contract).")
 def urban3d(options: CaseOptions) -> Iterator[tuple[str, xr.Dataset]]:
     from uavflow.flow.lbm3d import simulate_urban3d, urban3d_config
 

@@ -597,7 +597,10 @@ class Urban3DConfig(ChannelFlowConfig):
     resolution: int = 16
     output_resolution: int = 8
     spinup: float = 20.0
-    records: tuple[tuple[str, int], ...] = (("", 300),)
+    # 0.2 (the 2D default) leaves the wake nearly steady at 16 cells per h; 0.1 stays stable
+    # and makes it about 9 times more unsteady (README, "3D flow").
+    smagorinsky: float = 0.1
+    records: tuple[tuple[str, int], ...] = (("train", 300), ("heldout", 300))
     span: tuple[float, float] = (-2.0, 2.0)
     window_span: tuple[float, float] = (-2.0, 2.0)
     boxes: tuple[tuple[float, float, float, float, float], ...] = PAPER_BOXES
