@@ -3,7 +3,7 @@
 # seeds 0-2, trained on the train record, tested on the held-out record, beside the 3D
 # straight-line and planner baselines on the same episodes.
 #   uavflow flow generate -c urban3d -o flows3d/     # train + held-out records, ~22 min
-#   uavflow sweep run examples/sweeps/urban3d.yaml                      # about 60 CPU-min
+#   uavflow sweep run examples/sweeps/urban3d.yaml                      # about 35 CPU-min
 #   uavflow sweep report urban3d
 name: urban3d
 algos: [ppo-lstm, ppo]
@@ -12,7 +12,7 @@ overrides:
   env_kind: urban3d
 flows:
   - {name: urban3d, train: flows3d/urban3d_train.nc, eval: flows3d/urban3d_heldout.nc}
-steps: 10000000
+steps: 5000000
 training:
   eval_every: 5
   eval_episodes: 100

@@ -126,7 +126,7 @@ class UrbanFlow3DEnv(UrbanFlowEnv):
     ```python
     import gymnasium as gym
     import uavflow
-    env = gym.make("uavflow/UrbanFlow3D-v0", flow="urban3d.nc", config="default")
+    env = gym.make("uavflow/UrbanFlow3D-v0", flow="urban3d_train.nc", config="default")
     ```
 
     - ``flow``: path of a 3D flow file (the contract's volume extension) or a
