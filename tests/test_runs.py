@@ -110,11 +110,13 @@ def test_same_seed_twice_is_identical_and_another_seed_is_not(flow_file, tmp_pat
 
 
 def test_ctrl_c_checkpoints_and_resumes(flow_file, tmp_path):
+    # what the process had before (a shell's background job starts with SIGINT ignored)
+    before = signal.getsignal(signal.SIGINT)
     trainer = start_run(prepare(spec("ppo", 400), flow=flow_file), tmp_path)
     result = trainer.run(on_iteration=lambda row: os.kill(os.getpid(), signal.SIGINT))
     assert result.status == "interrupted" and result.iteration == 1
     assert load_checkpoint(result.run_dir / "checkpoints" / "last.pt")["iteration"] == 1
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before  # the trainer's handler is gone again
     again = resume_run(result.run_dir).run()
     assert again.status == "finished" and again.env_steps == 400
 
