@@ -1,145 +1,207 @@
-"""The paper's results table, reproduced: PPO+LSTM, PPO and TD3 (default presets) over seeds.
+"""Write benchmarks/results/paper_table.md, the paper's table reproduced, from sweep reports.
 
-Each (agent, seed) trains with its ``default`` agent preset on the built-in training flow
-(default env preset); ``uavflow select`` chooses its checkpoint on validation episodes; that
-checkpoint and ``best`` are tested with ``uavflow eval`` semantics on 1000 held-out episodes
-(built-in held-out flow, eval seed 0, 100 sub-envs: every policy flies the same episodes), and
-the baselines (straight, planner) fly the same episodes. The table puts our SR/CR with Wilson
-95% intervals beside the paper's; the learning curves come from ``uavflow compare``.
+Nothing is trained or evaluated here: every figure is read from a committed report's JSON
+(``report.json`` of ``uavflow sweep report``). The file has two parts, two experiments:
 
-The benchmark runs in parts; every part leaves its run directories under ``--runs-dir``, and
-any call (or ``--collect`` alone) aggregates everything found there::
+- **the paper's task** (the `paper` env preset, issue 13): experiments C
+  (``memory_ablation/``), D (``lstm_decline/``), B (``paper_task_tuned/``) and A
+  (``paper_task_authors/``);
+- **our task, beyond the paper** (the `default` env preset, with motion sensors):
+  ``paper_table/``, made by one sweep and its report::
 
-    .venv/bin/python benchmarks/paper_table.py --algo ppo-lstm --seeds 0        # one part
-    .venv/bin/python benchmarks/paper_table.py --algo td3 --seeds 0 1 2 --steps 300000
-    .venv/bin/python benchmarks/paper_table.py --collect runs/paper_table      # table only
-
-Default budgets (``--steps``) keep each training run under 20 minutes on the 2-core machine
-at the throughputs of ``benchmarks/results/train.md``.
-
-The table logic lives in :mod:`uavflow.sweeps.report` (``uavflow sweep report`` makes the same
-table for any sweep); this script trains the runs one after another and writes the table as
-"our task, beyond the paper" below :data:`MARKER` in ``paper_table.md``, whose lead (the
-paper's task, from the issue-13 sweeps' reports) above the marker it keeps as it is. The
-same experiment as one sweep on Ray::
-
-    uavflow sweep run examples/sweeps/paper_table.yaml && uavflow sweep report paper_table
+    uavflow sweep run examples/sweeps/paper_table.yaml
+    uavflow sweep report paper_table --reference --out benchmarks/results/paper_table
+    .venv/bin/python benchmarks/keep_sweep.py sweeps/paper_table \\
+        benchmarks/results/paper_table/paper_table
+    .venv/bin/python benchmarks/paper_table.py
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
-import time
+import json
 from pathlib import Path
 
-from uavflow.sweeps.report import (
-    ALGOS,
-    LABELS,
-    SELECT_CANDIDATES,
-    SELECT_EPISODES,
-    TEST_ENVS,
-    TEST_EPISODES,
-    TEST_SEED,
-    Cell,
-    EvalPlan,
-    baseline_results,
-    commands_of,
-    curves,
-    markdown,
-    run_row,
-    trained,
-)
-
-__all__ = ["ALGOS", "BUDGET", "LABELS", "find_runs", "main", "train"]
-
-#: Env steps per run: < 20 min each on this machine when shared (PPO ~7-13k steps/s, TD3 ~275).
-BUDGET = {"ppo-lstm": 8_000_000, "ppo": 8_000_000, "td3": 250_000}
-#: Test episodes, checkpoint choice, and the name of the cached tests in each run's eval/.
-PLAN = EvalPlan(TEST_EPISODES, TEST_SEED, TEST_ENVS, SELECT_CANDIDATES, SELECT_EPISODES,
-                prefix="paper_table")
-RESULTS = Path("benchmarks/results")
+RESULTS = Path(__file__).resolve().parent / "results"
+OUT = RESULTS / "paper_table.md"
+PAPER = {"ppo-lstm": (98.7, 0.1), "ppo": (75.6, 18.6), "td3": (77.4, 14.5)}
+NAMES = {"ppo-lstm": "PPO+LSTM", "ppo": "PPO", "td3": "TD3"}
+ORDER = {"ppo-lstm": 0, "ppo": 1, "td3": 2}
+#: The table's runs before it was a sweep (``uavflow train`` one after another).
+EARLIER, EARLIER_COMMIT = "paper_table_runs", "207e166"
+COLUMNS = "| agent | seeds x env steps | SR % (pooled [95 %], per seed) | CR % | paper SR / CR % |"
+HEADER = COLUMNS + " source |\n|---|---|---|---|---|---|"
 
 
-#: Everything above this line of paper_table.md is kept as it is (the paper's task).
-MARKER = "<!-- our task: written by benchmarks/paper_table.py from here on -->"
+def _pct(x: dict) -> str:
+    return f"{100 * x['rate']:.1f} [{100 * x['low']:.1f}, {100 * x['high']:.1f}]"
 
 
-def train(algo: str, seed: int, steps: int, runs_dir: Path, sets: list[str]) -> Path:
-    """One training run with the agent's default preset (``uavflow train`` as a library)."""
-    from uavflow.runs import apply_sets, prepare, start_run
-
-    spec = apply_sets({"algo": algo, "seed": seed, "training": {"total_steps": steps}}, sets)
-    argv = [".venv/bin/python", "benchmarks/paper_table.py", "--algo", algo, "--seeds", str(seed),
-            "--steps", str(steps), *(f"--set={s}" for s in sets)]
-    trainer = start_run(prepare(spec), runs_dir / algo, argv)
-    t0 = time.perf_counter()
-    result = trainer.run()
-    print(f"{algo} seed {seed}: {result.status}, {result.env_steps:,} steps in "
-          f"{time.perf_counter() - t0:.0f} s -> {result.run_dir}", flush=True)
-    return Path(result.run_dir)
+def _steps(cell: dict) -> str:
+    m = max(r["steps"] for r in cell["runs"])
+    return f"{m / 1e6:.0f}M" if m >= 1e6 else f"{m / 1e3:.0f}k"
 
 
-def find_runs(paths: list[Path]) -> list[Path]:
-    """Run directories (holding config.json) at or below the given paths."""
-    found: set[Path] = set()
-    for p in paths:
-        if (p / "config.json").is_file():
-            found.add(p)
-        else:
-            found.update(c.parent for c in p.glob("**/config.json"))
-    return sorted(r for r in found if trained(r))
+def _row(cell: dict, source: str | None = None) -> str:
+    per = " / ".join(f"{100 * r:.1f}" for r in cell["per_seed"]["success"])
+    sr, cr = PAPER[cell["algo"]]
+    return (f"| {NAMES[cell['algo']]} | {len(cell['seeds'])} x {_steps(cell)} | "
+            f"{_pct(cell['success'])} ({per}) | {_pct(cell['crash'])} | {sr} / {cr} |"
+            + (f" {source} |" if source is not None else ""))
+
+
+def _report(name: str) -> dict | None:
+    path = RESULTS / name / "report.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _cells(name: str) -> list[dict]:
+    doc = _report(name)
+    return doc["cells"] if doc else []
+
+
+def _missing_parts(name: str) -> list[str]:
+    """The experiment's sweep specs (``examples/sweeps/<name>_*.yaml``) not in its report."""
+    doc = _report(name)
+    reported = set(doc["sweeps"]) if doc else set()
+    specs = sorted((RESULTS.parents[1] / "examples" / "sweeps").glob(f"{name}_*.yaml"))
+    return [p.stem for p in specs if p.stem not in reported]
+
+
+def _not_yet(name: str) -> str:
+    missing = _missing_parts(name)
+    if not missing:
+        return ""
+    parts = "parts" if len(missing) > 1 else "part"
+    return (f"Not in the table yet, the {parts} " + ", ".join(f"`{m}`" for m in missing)
+            + " (`examples/sweeps/<part>.yaml`).\n\n")
+
+
+def paper_task() -> str:
+    """The paper's task: our tuned agents (B, C, D), then the authors' schedule (A)."""
+    rows = []
+    for c in _cells("memory_ablation"):
+        if "motion=false" in c["label"]:
+            rows.append((c, "C, 5M: `memory_ablation/report.md`"))
+    for c in _cells("lstm_decline"):
+        if c["label"].startswith("PPO+LSTM (target_kl=null, chunk_len=80)"):
+            rows.append((c, "D, today's PPO+LSTM: `lstm_decline/report.md`"))
+    rows += [(c, "B: `paper_task_tuned/report.md`") for c in _cells("paper_task_tuned")]
+    rows.sort(key=lambda r: (ORDER[r[0]["algo"]], max(x["steps"] for x in r[0]["runs"])))
+    title = "The paper's task (the `paper` env preset: its 12 observations, no velocity, no flow)"
+    text = f"""## {title}
+
+The paper's agents and numbers (SR / CR %, at 3000 iterations x 256 episodes, about 61M env
+steps) beside ours on the same task, from the issue-13 sweeps (test: 1000 held-out episodes
+per seed, eval seed 0, the checkpoint chosen on validation episodes; intervals: Wilson 95 %,
+episode noise only; the plan and its decision rules, written before the runs:
+`paper_claim_plan.md`).
+
+### Our tuned agents (the `default` agent presets)
+
+{HEADER}
+{chr(10).join(_row(c, s) for c, s in rows)}
+
+{_not_yet("paper_task_tuned")}### The authors' schedule (experiment A, the `authors` agent preset)
+
+"""
+    authors = sorted(_cells("paper_task_authors"), key=lambda c: ORDER[c["algo"]])
+    if authors:
+        text += HEADER + "\n" + "\n".join(
+            _row(c, "A: `paper_task_authors/report.md`") for c in authors) + "\n\n"
+        text += _not_yet("paper_task_authors")
+    else:
+        text += "Not run yet (`examples/sweeps/paper_task_authors_{ppo,td3}.yaml`).\n\n"
+    best = max((c for c, _ in rows if c["algo"] == "ppo-lstm"),
+               key=lambda c: c["success"]["rate"], default=None)
+    if best is not None:
+        reached = best["success"]["rate"] * 100 >= PAPER["ppo-lstm"][0]
+        text += (f"Our best PPO+LSTM cell on the paper's task: "
+                 f"{100 * best['success']['rate']:.1f} % ({len(best['seeds'])} x "
+                 f"{_steps(best)}), {'at or above' if reached else 'below'} the paper's "
+                 f"{PAPER['ppo-lstm'][0]} %. ")
+    return text + "Where the failures are is in each report's failure analysis.\n\n"
+
+
+def our_task() -> str:
+    """Our task (the `default` env preset): the ``paper_table`` sweep's report."""
+    doc = _report("paper_table")
+    text = "## Our task, beyond the paper (the `default` env preset, with motion sensors)\n\n"
+    if doc is None:
+        return text + ("Not run yet: `uavflow sweep run examples/sweeps/paper_table.yaml`, "
+                       "then `uavflow sweep report paper_table --reference --out "
+                       "benchmarks/results/paper_table`.\n")
+    cells = sorted(doc["cells"], key=lambda c: ORDER[c["algo"]])
+    lines = [COLUMNS, "|---|---|---|---|---|", *(_row(c) for c in cells)]
+    lines += [f"| baseline: {b['name']} | - | {_pct(b['success'])} | {_pct(b['crash'])} | - |"
+              for b in doc["baselines"]]
+    comps = [f"{c['label']} = {100 * c['estimate']:+.1f} [{100 * c['low']:+.1f}, "
+             f"{100 * c['high']:+.1f}] points ({c['verdict']})"
+             for c in doc["comparisons"] if c["kind"] == "agents"]
+    test = doc["test"]
+    text += (f"The same agents with our `default` presets on the same flow, with the motion "
+             f"sensors (airspeed, ground velocity, omega) the paper's observations lack: a "
+             f"nearly Markov task, so a different experiment from the one above. One sweep, "
+             f"`examples/sweeps/paper_table.yaml` (report: `paper_table/report.md`, made "
+             f"{doc['created'][:16].replace('T', ' ')} UTC on the code of commit "
+             f"`{doc['commit']}`; every trial's small files and policy-only selected "
+             f"checkpoint in `paper_table/paper_table/runs/`). Test: {test['episodes']} "
+             f"held-out episodes per seed, eval seed {test['seed']}; the baselines fly the "
+             f"same episodes.\n\n" + "\n".join(lines) + "\n\n")
+    if comps:
+        text += ("Differences of the mean per-seed test SR (Welch 95 % over seeds): "
+                 + "; ".join(comps) + ".\n\n")
+    text += earlier(cells)
+    pooled = doc.get("reference_pooled")
+    if pooled:
+        cls = pooled["classes"]
+        text += (f"Feasibility: the optimal reference and the {pooled['trials']} trials' "
+                 f"successes prove {cls['feasible']} of the {pooled['episodes']} test "
+                 f"episodes feasible ({cls['undecided']} undecided, {cls['infeasible']} "
+                 f"infeasible).\n\n")
+    return text + ("Learning curves: ![SR per cell](paper_table/cells.png)\n\n"
+                   "Commands:\n\n```\nuavflow sweep run examples/sweeps/paper_table.yaml\n"
+                   "uavflow sweep report paper_table --reference --out "
+                   "benchmarks/results/paper_table\n.venv/bin/python benchmarks/paper_table.py"
+                   "\n```\n")
+
+
+def earlier(cells: list[dict]) -> str:
+    """The same table trained one run after another by the script this one replaced (its
+    runs and their tests kept in ``paper_table_runs/``), and the sweep minus it per agent."""
+    from uavflow.evaluate.stats import welch_contrast
+    from uavflow.sweeps.report import verdict
+
+    rows = []
+    for c in cells:
+        tests = sorted((RESULTS / EARLIER / c["algo"]).glob(
+            "*/eval/paper_table-selected-n1000-s0.json"))
+        if not tests:
+            continue
+        rates = [json.loads(t.read_text())["summary"]["rates"] for t in tests]
+        old = [r["success"]["rate"] for r in rates]
+        crash = sum(r["crash"]["k"] for r in rates) / sum(r["crash"]["n"] for r in rates)
+        d = welch_contrast([c["per_seed"]["success"], old], [1, -1])
+        rows.append(f"{NAMES[c['algo']]} {100 * sum(old) / len(old):.1f} / {100 * crash:.1f} "
+                    f"(per seed {' / '.join(f'{100 * x:.1f}' for x in old)}; sweep minus "
+                    f"earlier {100 * d.estimate:+.1f} [{100 * d.low:+.1f}, {100 * d.high:+.1f}]"
+                    f", {verdict(d)})")
+    if not rows:
+        return ""
+    return (f"The same nine runs trained one after another by the script this sweep replaced, "
+            f"on the code of commit `{EARLIER_COMMIT}` (before the issue-14 speed-ups of "
+            f"PPO+LSTM's network and TD3's update, which change their arithmetic; PPO's is "
+            f"unchanged and its runs are bit-identical), kept in `{EARLIER}/` with their "
+            f"tests, SR / CR %: " + "; ".join(rows) + ".\n\n")
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--algo", nargs="*", choices=ALGOS, default=[],
-                        help="agents to train now (none: only aggregate)")
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--steps", type=int, help="env steps per run (default: per agent, "
-                        + ", ".join(f"{a} {s:,}" for a, s in BUDGET.items()) + ")")
-    parser.add_argument("--set", dest="sets", action="append", default=[],
-                        help="extra run override key.sub=value (the table then is not the "
-                             "default preset's; say so)")
-    parser.add_argument("--runs-dir", type=Path, default=Path("runs/paper_table"))
-    parser.add_argument("--collect", nargs="*", type=Path, default=None,
-                        help="aggregate these run dirs (or folders of runs) instead of "
-                             "--runs-dir")
-    parser.add_argument("--out", type=Path, default=RESULTS / "paper_table.md")
-    parser.add_argument("--no-figure", action="store_true")
-    args = parser.parse_args()
-
-    import torch
-
-    torch.set_num_threads(1)
-    for algo in args.algo:
-        for seed in args.seeds:
-            train(algo, seed, args.steps or BUDGET[algo], args.runs_dir, args.sets)
-    runs = find_runs(args.collect if args.collect else [args.runs_dir])
-    if not runs:
-        sys.exit(f"no run directories under {args.collect or args.runs_dir}")
-    rows = [run_row(r, PLAN) for r in runs]
-    cells = [Cell(LABELS[a], a, [r for r in rows if r["algo"] == a]) for a in ALGOS]
-    baselines = baseline_results(runs, args.runs_dir / "baselines", PLAN)
-    figure = None
-    if not args.no_figure:
-        figure = curves(runs, args.runs_dir / "compare",
-                        args.out.with_name("paper_table_curves.png"), PLAN)
-    commands = commands_of(runs, [" ".join([".venv/bin/python", *sys.argv])])
-    text = markdown("Our task, beyond the paper: the `default` env preset (with motion "
-                    "sensors)", PLAN, cells, baselines, figure, commands,
-                    "the built-in held-out flow record")
     from uavflow.io import atomic_write_text
 
-    # The file leads with the paper's task (the sweeps' reports, written by hand above the
-    # marker); this script owns what follows it.
-    lead = ""
-    if args.out.is_file():
-        old = args.out.read_text()
-        if MARKER in old:
-            lead = old[:old.index(MARKER)]
-    atomic_write_text(args.out, lead + MARKER + "\n\n" + text)
-    print(text)
+    text = ("# The paper's table, reproduced: first the paper's task, then ours\n\n"
+            "Written by `benchmarks/paper_table.py` from the committed sweep reports' JSON "
+            "(nothing here is hand-edited).\n\n" + paper_task() + our_task())
+    atomic_write_text(OUT, text)
+    print(f"wrote {OUT}")
 
 
 if __name__ == "__main__":

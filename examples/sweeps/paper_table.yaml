@@ -1,8 +1,10 @@
-# The paper's table (benchmarks/results/paper_table.md) as one sweep: PPO+LSTM, PPO and TD3
-# with their default presets on the built-in flow, seeds 0, 1 and 2.
-#   uavflow sweep run examples/sweeps/paper_table.yaml      # 9 trials, hours on 2 cores
-#   uavflow sweep report paper_table                         # the table, its JSON, the curves
-# Budgets as benchmarks/paper_table.py: 8M env steps for the PPO agents, 250k for TD3;
+# The paper's table on our task (the `default` env preset; benchmarks/results/paper_table.md,
+# second part) as one sweep: PPO+LSTM, PPO and TD3 with their default presets on the built-in
+# flow, seeds 0, 1 and 2.
+#   uavflow sweep run examples/sweeps/paper_table.yaml      # 9 trials, about 50 min on 2 cores
+#   uavflow sweep report paper_table --reference --out benchmarks/results/paper_table
+#   .venv/bin/python benchmarks/paper_table.py               # paper_table.md from the reports
+# Budgets: 8M env steps for the PPO agents, 250k for TD3;
 # evaluation and checkpoint cadence as uavflow train's defaults.
 name: paper_table
 algos: [ppo-lstm, ppo, td3]

@@ -1,6 +1,6 @@
 """The table a paper prints, generated from run directories: ``uavflow sweep report``.
 
-The one home of the results-table logic (``benchmarks/paper_table.py`` calls it too). For
+The one home of the results-table logic (``benchmarks/paper_table.py`` only reads its JSON). For
 every run: its checkpoint is chosen by :func:`uavflow.evaluate.select_checkpoint` on
 validation episodes (seed 2000003), then that checkpoint and ``best`` are tested on the
 disjoint test episodes (default 1000 on the run's held-out record, seed 0, 100 sub-envs,
