@@ -110,7 +110,7 @@ episode noise only; the plan and its decision rules, written before the runs:
             _row(c, "A: `paper_task_authors/report.md`") for c in authors) + "\n\n"
         text += _not_yet("paper_task_authors")
     else:
-        text += "Not run yet (`examples/sweeps/paper_task_authors_{ppo,td3}.yaml`).\n\n"
+        text += "Not run yet (`examples/sweeps/paper_task_authors_{ppo_lstm,ppo,td3}.yaml`).\n\n"
     best = max((c for c, _ in rows if c["algo"] == "ppo-lstm"),
                key=lambda c: c["success"]["rate"], default=None)
     if best is not None:

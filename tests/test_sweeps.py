@@ -682,7 +682,7 @@ def test_the_example_specs_are_valid(flow):
         (a, s) for a in ("ppo-lstm", "ppo", "td3") for s in range(5))
     assert {t.algo: t.run_spec["training"]["total_steps"] for t in tuned} == {
         "ppo-lstm": 30_000_000, "ppo": 30_000_000, "td3": 2_000_000}
-    authors = [t for part in ("ppo", "td3") for t in expand_trials(
+    authors = [t for part in ("ppo_lstm", "ppo", "td3") for t in expand_trials(
         load_spec(root / f"paper_task_authors_{part}.yaml"), ["builtin"])]
     assert len(authors) == 9 and all(t.run_spec["preset"] == "authors" for t in authors)
     assert {t.algo: t.run_spec["training"]["total_steps"] for t in authors} == {

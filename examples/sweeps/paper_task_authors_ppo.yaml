@@ -1,13 +1,16 @@
 # The authors' optimisation (the `authors` agent preset: 240 gradient steps per batch of 256
 # complete episodes, actor 1e-4 / critic 1e-3, entropy 0.01, clip 1.0, no advantage
 # normalisation) on the paper's task (`paper` env preset), 3 seeds: issue 13 experiment A
-# (benchmarks/results/paper_claim_plan.md), the PPO agents' part (TD3's is
-# paper_task_authors_td3.yaml). The first stage toward the authors' 3000 iterations (61.4M env
-# steps): 10M steps, about 30 min per PPO+LSTM trial on one quiet core (train.md: 5.5k steps/s).
+# (benchmarks/results/paper_claim_plan.md), PPO's part (PPO+LSTM's is
+# paper_task_authors_ppo_lstm.yaml, TD3's paper_task_authors_td3.yaml). 10M steps per trial:
+# PPO on this schedule ran at 3.6k steps/s beside two other trials on the 2 cores (its 240
+# gradient steps on 10,240-step minibatches cost about as much as PPO+LSTM's), so about
+# 45-50 min per trial and 1.5 h for the three, two at a time.
 #   uavflow sweep run examples/sweeps/paper_task_authors_ppo.yaml
-#   uavflow sweep report paper_task_authors_ppo paper_task_authors_td3 --out report_authors
+#   uavflow sweep report paper_task_authors_ppo_lstm paper_task_authors_ppo \
+#       paper_task_authors_td3 --reference --out report_authors
 name: paper_task_authors_ppo
-algos: [ppo-lstm, ppo]
+algos: [ppo]
 seeds: [0, 1, 2]
 overrides:
   preset: authors

@@ -7,7 +7,8 @@
 # run it where a trial can take that long, or again on the same machine (it resumes from
 # last.pt, replay buffer included).
 #   uavflow sweep run examples/sweeps/paper_task_authors_td3.yaml
-#   uavflow sweep report paper_task_authors_ppo paper_task_authors_td3 --out report_authors
+#   uavflow sweep report paper_task_authors_ppo_lstm paper_task_authors_ppo \
+#       paper_task_authors_td3 --reference --out report_authors
 name: paper_task_authors_td3
 algos: [td3]
 seeds: [0, 1, 2]

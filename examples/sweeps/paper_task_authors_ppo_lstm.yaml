@@ -1,0 +1,25 @@
+# The authors' optimisation (the `authors` agent preset: 240 gradient steps per batch of 256
+# complete episodes, actor 1e-4 / critic 1e-3, entropy 0.01, clip 1.0, no advantage
+# normalisation) on the paper's task (`paper` env preset), 3 seeds: issue 13 experiment A
+# (benchmarks/results/paper_claim_plan.md), PPO+LSTM's part (PPO's is
+# paper_task_authors_ppo.yaml, TD3's paper_task_authors_td3.yaml). The first stage toward the
+# authors' 3000 iterations (61.4M env steps): 10M steps per trial, about 50 min per trial at
+# 3.3k steps/s, two at a time on the 2 cores (train.md: 5.5k steps/s on one quiet core).
+#   uavflow sweep run examples/sweeps/paper_task_authors_ppo_lstm.yaml
+#   uavflow sweep report paper_task_authors_ppo_lstm paper_task_authors_ppo \
+#       paper_task_authors_td3 --reference --out report_authors
+name: paper_task_authors_ppo_lstm
+algos: [ppo-lstm]
+seeds: [0, 1, 2]
+overrides:
+  preset: authors
+  env.preset: paper
+flows: [builtin]
+steps: 10000000
+training:
+  eval_every: 5
+  eval_episodes: 100
+  checkpoint_every: 10
+resources:
+  cpus: 1
+  torch_threads: 1
