@@ -21,19 +21,17 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from uavflow.sweeps.report import LABELS as NAMES
+from uavflow.sweeps.report import PAPER
+from uavflow.sweeps.report import pct as _pct
+
 RESULTS = Path(__file__).resolve().parent / "results"
 OUT = RESULTS / "paper_table.md"
-PAPER = {"ppo-lstm": (98.7, 0.1), "ppo": (75.6, 18.6), "td3": (77.4, 14.5)}
-NAMES = {"ppo-lstm": "PPO+LSTM", "ppo": "PPO", "td3": "TD3"}
 ORDER = {"ppo-lstm": 0, "ppo": 1, "td3": 2}
 #: The table's runs before it was a sweep (``uavflow train`` one after another).
 EARLIER, EARLIER_COMMIT = "paper_table_runs", "207e166"
 COLUMNS = "| agent | seeds x env steps | SR % (pooled [95 %], per seed) | CR % | paper SR / CR % |"
 HEADER = COLUMNS + " source |\n|---|---|---|---|---|---|"
-
-
-def _pct(x: dict) -> str:
-    return f"{100 * x['rate']:.1f} [{100 * x['low']:.1f}, {100 * x['high']:.1f}]"
 
 
 def _steps(cell: dict) -> str:
