@@ -685,8 +685,9 @@ def test_the_example_specs_are_valid(flow):
     authors = [t for part in ("ppo_lstm", "ppo", "td3") for t in expand_trials(
         load_spec(root / f"paper_task_authors_{part}.yaml"), ["builtin"])]
     assert len(authors) == 9 and all(t.run_spec["preset"] == "authors" for t in authors)
+    # TD3 at 300k, not 2M: the change of plan of 2026-12-17 11:40 UTC (paper_claim_plan.md)
     assert {t.algo: t.run_spec["training"]["total_steps"] for t in authors} == {
-        "ppo-lstm": 10_000_000, "ppo": 10_000_000, "td3": 2_000_000}
+        "ppo-lstm": 10_000_000, "ppo": 10_000_000, "td3": 300_000}
     decline = expand_trials(load_spec(root / "lstm_decline.yaml"), ["builtin"])
     assert len(decline) == 12 and {t.algo for t in decline} == {"ppo-lstm"}
     separate = expand_trials(load_spec(root / "lstm_decline_separate.yaml"), ["builtin"])
