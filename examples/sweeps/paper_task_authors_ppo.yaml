@@ -3,10 +3,10 @@
 # normalisation) on the paper's task (`paper` env preset), 3 seeds: issue 13 experiment A
 # (benchmarks/results/paper_claim_plan.md), PPO's part (PPO+LSTM's is
 # paper_task_authors_ppo_lstm.yaml, TD3's paper_task_authors_td3.yaml). 10M steps per trial:
-# PPO on this schedule ran at 3.6k steps/s beside two other trials on the 2 cores (its 240
-# gradient steps on 10,240-step minibatches cost about as much as PPO+LSTM's), so about
-# 45-50 min per trial and 1.5 h for the three, two at a time.
-#   uavflow sweep run examples/sweeps/paper_task_authors_ppo.yaml
+# the three trials at once on the 2 cores took 65 min (2.2-2.9k steps/s each, measured
+# 2026-12-17; its 240 gradient steps on 10,240-step minibatches cost about as much as
+# PPO+LSTM's).
+#   uavflow sweep run examples/sweeps/paper_task_authors_ppo.yaml --num-cpus 3
 #   uavflow sweep report paper_task_authors_ppo_lstm paper_task_authors_ppo \
 #       paper_task_authors_td3 --reference --out report_authors
 name: paper_task_authors_ppo

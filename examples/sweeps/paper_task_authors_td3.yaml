@@ -4,8 +4,8 @@
 # (benchmarks/results/paper_claim_plan.md), TD3's part, at the paper's one update per env step
 # and 256-128-64-32 networks. 300k env steps per trial, not the 2M the issue asks for (change
 # of plan of 2026-12-17 11:40 UTC): at 199 steps/s on one core (benchmarks/results/train.md)
-# a 2M trial takes 2.8 h, longer than a session, and 3 x 300k take about 45 min with the three
-# trials at once on 2 cores (`--num-cpus 3`).
+# a 2M trial takes 2.8 h, longer than a session, and 3 x 300k took 73 min with the three trials
+# at once on 2 cores (`--num-cpus 3`; 65-80 steps/s each, measured 2026-12-17).
 #   uavflow sweep run examples/sweeps/paper_task_authors_td3.yaml --num-cpus 3
 #   uavflow sweep report paper_task_authors_ppo_lstm paper_task_authors_ppo \
 #       paper_task_authors_td3 --reference --out report_authors
