@@ -32,6 +32,15 @@ def _fused_step(params: list[torch.Tensor], grads: list[torch.Tensor],
                        amsgrad=False, maximize=False)
 
 
+@torch.no_grad()
+def clip_grad_norm(grads: list[torch.Tensor], max_norm: float) -> None:
+    """Scale ``grads`` in place to a total 2-norm of at most ``max_norm``: the arithmetic of
+    ``torch.nn.utils.clip_grad_norm_`` (the same bits) for CPU tensors of one dtype, without
+    its per-call grouping by device and dtype (a tenth of a small PPO minibatch)."""
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads, 2.0)), 2.0)
+    torch._foreach_mul_(grads, torch.clamp(max_norm / (total + 1e-6), max=1.0))
+
+
 class FusedAdam:
     """Adam over parameter groups (``[{"params": [...], "lr": ...}, ...]`` or a list of
     parameters): ``step``, ``zero_grad``, ``param_groups`` (whose ``"lr"`` may be changed

@@ -23,7 +23,6 @@ from torch import nn
 from uavflow.agents.base import (
     Agent,
     Policy,
-    gaussian_entropy,
     gaussian_logp,
     init_linear,
     load_rng_state,
@@ -31,7 +30,8 @@ from uavflow.agents.base import (
 )
 from uavflow.agents.buffers import compute_gae
 from uavflow.agents.config import PPOConfig, PPOLSTMConfig
-from uavflow.agents.optim import FusedAdam
+from uavflow.agents.optim import FusedAdam, clip_grad_norm
+from uavflow.agents.ppo_loss import METRICS, PPOCoefficients, ppo_loss
 from uavflow.agents.rollout import summarize
 
 
@@ -175,8 +175,9 @@ class PPOAgent(Agent):
     def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         cfg = self.config
         units, per_mb = self._minibatches()
-        sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0,
-                "clip_frac": 0.0, "std": 0.0}
+        coef = PPOCoefficients(cfg.clip, cfg.value_coef, cfg.entropy_coef,
+                               cfg.normalize_advantages)
+        sums = dict.fromkeys(METRICS, 0.0)
         count, epochs = 0, 0
         for _epoch in range(cfg.epochs):
             epochs += 1
@@ -184,34 +185,16 @@ class PPOAgent(Agent):
             perm = torch.randperm(units, generator=self.gen)
             for lo in range(0, units, per_mb):
                 mean, std, value, idx = self._evaluate_minibatch(batch, perm[lo:lo + per_mb])
-                mask = batch["valid"][idx]
-                denom = mask.sum().clamp_min(1.0)
-                adv = batch["adv"][idx]
-                if cfg.normalize_advantages:
-                    mu = (adv * mask).sum() / denom
-                    sd = (((adv - mu) ** 2 * mask).sum() / denom).sqrt()
-                    adv = (adv - mu) / (sd + 1e-8)
-                logp = gaussian_logp(batch["action"][idx], mean, std)
-                log_ratio = logp - batch["logp"][idx]
-                ratio = log_ratio.exp()
-                surrogate = torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv)
-                policy_loss = -(surrogate * mask).sum() / denom
-                value_loss = (((value - batch["ret"][idx]) ** 2) * mask).sum() / denom
-                entropy = (gaussian_entropy(std) * mask).sum() / denom
-                loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+                metrics, grads = ppo_loss(mean, std, value, batch["action"][idx],
+                                          batch["logp"][idx], batch["adv"][idx],
+                                          batch["ret"][idx], batch["valid"][idx], coef)
                 self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                torch.autograd.backward((mean, std, value), grads)
                 if cfg.max_grad_norm is not None:
-                    nn.utils.clip_grad_norm_(self._params, cfg.max_grad_norm)
+                    clip_grad_norm([p.grad for p in self._params], cfg.max_grad_norm)
                 self.optimizer.step()
-                with torch.no_grad():
-                    sums["policy_loss"] += float(policy_loss)
-                    sums["value_loss"] += float(value_loss)
-                    sums["entropy"] += float(entropy)
-                    sums["approx_kl"] += float((((ratio - 1) - log_ratio) * mask).sum() / denom)
-                    clipped = ((ratio - 1).abs() > cfg.clip).float()
-                    sums["clip_frac"] += float((clipped * mask).sum() / denom)
-                    sums["std"] += float((std.mean(-1) * mask).sum() / denom)
+                for k in METRICS:
+                    sums[k] += metrics[k]
                 count += 1
             epoch_kl = (sums["approx_kl"] - kl_before) / (count - count_before)
             if cfg.target_kl is not None and epoch_kl > cfg.target_kl:
