@@ -17,6 +17,7 @@ from uavflow.agents import (
     make_agent,
     policy_from_state,
 )
+from uavflow.agents.base import ActionScaler, gaussian_logp, sample_gaussian
 from uavflow.agents.buffers import ReplayBuffer, compute_gae
 from uavflow.agents.lstm_kernel import masked_lstm
 from uavflow.agents.normalizer import RunningNormalizer
@@ -38,6 +39,49 @@ def test_normalizer_matches_batch_statistics():
     other.load_state_dict(norm.state_dict())
     np.testing.assert_array_equal(other(data), z)
     assert np.array_equal(RunningNormalizer(5, enabled=False)(data), data.astype(np.float32))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_normalizer_kernels_give_numpys_bits(dtype):
+    """The compiled moments and normalisation equal numpy's float64 formulas bit for bit
+    (float32 observations from the env, float64 ones from users), any leading shape."""
+    rng = np.random.default_rng(1)
+    first, batch = (rng.normal(3.0, 5.0, size=(64, 17)).astype(dtype) for _ in range(2))
+    norm = RunningNormalizer(17)
+    norm.update(first)
+    b = batch.astype(np.float64)
+    n, total = 64, 128
+    delta = b.mean(0) - norm.mean
+    mean = norm.mean + delta * (n / total)
+    var = (norm.var * 64 + b.var(0) * n + delta**2 * (64 * n / total)) / total
+    norm.update(batch)
+    assert np.array_equal(norm.mean, mean) and np.array_equal(norm.var, var)
+    want = np.clip((b - mean) / np.sqrt(var + norm.eps), -10, 10).astype(np.float32)
+    assert np.array_equal(norm(batch), want)
+    assert np.array_equal(norm(batch.reshape(8, 8, 17)), want.reshape(8, 8, 17))
+    assert np.array_equal(norm(batch[3]), want[3])
+
+
+def test_sample_gaussian_matches_torch():
+    """The compiled sampling: torch's action bits, the env action's bits, and the log density
+    to float32 rounding."""
+    import gymnasium as gym
+
+    g = torch.Generator().manual_seed(0)
+    mean, noise = torch.randn(64, 2, generator=g), torch.randn(64, 2, generator=g) * 3
+    std = torch.rand(64, 2, generator=g) + 0.01
+    scaler = ActionScaler(gym.spaces.Box(np.array([-2.0, 0.0], np.float32),
+                                         np.array([1.0, 5.0], np.float32)))
+    action, logp, env_action = sample_gaussian(mean, std, noise, scaler)
+    want = mean + std * noise
+    assert torch.equal(action, want)
+    assert np.array_equal(env_action, scaler(want.numpy()))
+    assert np.abs(env_action[:, 0]).max() <= 2.0  # clipped to the bounds
+    np.testing.assert_allclose(logp, gaussian_logp(want, mean, std).numpy(), rtol=1e-6,
+                               atol=1e-6)
+    u = np.linspace(-1.5, 1.5, 12).reshape(3, 2, 2)
+    ref = (scaler.low + 0.5 * (np.clip(u, -1, 1) + 1) * (scaler.high - scaler.low))
+    assert np.array_equal(scaler(u), ref.astype(np.float32))
 
 
 def _gae_reference(r, v, last, term, trunc, valid, gamma, lam):

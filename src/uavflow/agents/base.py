@@ -9,6 +9,7 @@ from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
+import numba as nb
 import numpy as np
 import torch
 from torch import nn
@@ -36,8 +37,49 @@ class ActionScaler:
         return self.low.size
 
     def __call__(self, unit: np.ndarray) -> np.ndarray:
-        u = np.clip(np.asarray(unit, dtype=np.float64), -1.0, 1.0)
-        return (self.low + 0.5 * (u + 1.0) * (self.high - self.low)).astype(np.float32)
+        unit = np.asarray(unit)
+        if unit.dtype not in (np.float32, np.float64):
+            unit = unit.astype(np.float64)
+        rows = np.ascontiguousarray(unit.reshape(-1, self.dim))
+        return _to_env(rows, self.low, self.high).reshape(unit.shape)
+
+
+@nb.njit(cache=True)
+def _to_env(unit, low, high):  # pragma: no cover - compiled
+    """float32 ``low + (clip(unit, -1, 1) + 1) / 2 * (high - low)``, computed in float64."""
+    n, d = unit.shape
+    out = np.empty((n, d), np.float32)
+    for i in range(n):
+        for k in range(d):
+            u = min(max(np.float64(unit[i, k]), -1.0), 1.0)
+            out[i, k] = low[k] + 0.5 * (u + 1.0) * (high[k] - low[k])
+    return out
+
+
+@nb.njit(cache=True)
+def _sample(mean, std, noise, low, high):  # pragma: no cover - compiled
+    """float32 mean + std * noise, its log density and its env action (:func:`_to_env`)."""
+    n, d = mean.shape
+    action = np.empty((n, d), np.float32)
+    logp = np.zeros(n, np.float32)
+    half, c = np.float32(0.5), np.float32(LOG_SQRT_2PI)
+    for i in range(n):
+        for k in range(d):
+            a = mean[i, k] + std[i, k] * noise[i, k]
+            action[i, k] = a
+            z = (a - mean[i, k]) / std[i, k]
+            logp[i] += -half * z * z - np.log(std[i, k]) - c
+    return action, logp, _to_env(action, low, high)
+
+
+def sample_gaussian(mean: torch.Tensor, std: torch.Tensor, noise: torch.Tensor,
+                    scaler: ActionScaler) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+    """A rollout step's sampling in one compiled call: the unit action ``mean + std * noise``
+    (float32, as torch computes it), its :func:`gaussian_logp` (float32, to rounding) and the
+    env action ``scaler(action)`` (bit-identical). mean, std, noise (N, A) float32."""
+    action, logp, env_action = _sample(mean.numpy(), std.numpy(), noise.numpy(), scaler.low,
+                                       scaler.high)
+    return torch.from_numpy(action), logp, env_action
 
 
 def gaussian_logp(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:

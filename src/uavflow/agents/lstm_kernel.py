@@ -226,6 +226,126 @@ def _heads_backward(dmean, dstd, dvalue, pre_std, dout):  # pragma: no cover - c
 
 
 @nb.njit(**_JIT)
+def _dense(w, b, x, out, act):  # pragma: no cover - compiled
+    """out (R, N) <- w (R, K) @ x (K, N) + b[:, None], then tanh if ``act``. The batch is
+    innermost (the compiler vectorises across envs) and four rows share each load of x (1.6-2x
+    faster than one row at a time at N = 64; each element's sum in the same order)."""
+    n_r, n_k, n_n = w.shape[0], w.shape[1], x.shape[1]
+    acc = np.empty((4, n_n), x.dtype)
+    r = 0
+    while r < n_r:
+        rows = min(4, n_r - r)
+        for q in range(rows):
+            for n in range(n_n):
+                acc[q, n] = b[r + q]
+        if rows == 4:
+            for k in range(n_k):
+                w0, w1, w2, w3 = w[r, k], w[r + 1, k], w[r + 2, k], w[r + 3, k]
+                for n in range(n_n):
+                    xv = x[k, n]
+                    acc[0, n] += w0 * xv
+                    acc[1, n] += w1 * xv
+                    acc[2, n] += w2 * xv
+                    acc[3, n] += w3 * xv
+        else:
+            for q in range(rows):
+                for k in range(n_k):
+                    wk = w[r + q, k]
+                    for n in range(n_n):
+                        acc[q, n] += wk * x[k, n]
+        for q in range(rows):
+            if act:
+                for n in range(n_n):
+                    out[r + q, n] = _tanh(acc[q, n])
+            else:
+                for n in range(n_n):
+                    out[r + q, n] = acc[q, n]
+        r += rows
+
+
+@nb.njit(**_JIT)
+def _step(obs, prev_action, prev_reward, keep, h, c, w1, b1, w2, b2, w_lstm, b_lstm, w_heads,
+          b_heads, skip, min_std):  # pragma: no cover - compiled
+    """One step of the whole network for N envs, batch-major in and out: obs (N, D),
+    prev_action (N, A), prev_reward, keep (N,), h, c (N, H) -> mean, std (N, A), value (N,),
+    h, c (N, H). ``w_lstm`` is [W_ih | W_hh], ``b_lstm`` b_ih + b_hh. The formulas of
+    :func:`net_forward` and :func:`_forward`."""
+    n_env, n_obs = obs.shape
+    n_act, n_h = prev_action.shape[1], h.shape[1]
+    n_f = w2.shape[0]
+    dt = obs.dtype
+    mean, std = np.empty((n_env, n_act), dt), np.empty((n_env, n_act), dt)
+    value = np.empty(n_env, dt)
+    x0 = np.empty((n_obs, n_env), dt)
+    for n in range(n_env):
+        for k in range(n_obs):
+            x0[k, n] = obs[n, k]
+    a1 = np.empty((w1.shape[0], n_env), dt)
+    _dense(w1, b1, x0, a1, True)
+    # the LSTM's input and previous state, stacked: features, action, reward, h
+    xh = np.empty((n_f + n_act + 1 + n_h, n_env), dt)
+    _dense(w2, b2, a1, xh[:n_f], True)
+    for n in range(n_env):
+        for k in range(n_act):
+            xh[n_f + k, n] = prev_action[n, k]
+        xh[n_f + n_act, n] = prev_reward[n]
+    cp = np.empty((n_h, n_env), dt)  # the previous state, feature-major and masked
+    for n in range(n_env):
+        for j in range(n_h):
+            xh[n_f + n_act + 1 + j, n] = h[n, j] * keep[n]
+            cp[j, n] = c[n, j] * keep[n]
+    gates = np.empty((4 * n_h, n_env), dt)
+    _dense(w_lstm, b_lstm, xh, gates, False)
+    n_in = n_h + (n_f if skip else 0)
+    head_in = np.empty((n_in, n_env), dt)
+    if skip:
+        head_in[:n_f] = xh[:n_f]
+    for j in range(n_h):
+        for n in range(n_env):
+            i = _sigmoid(gates[j, n])
+            f = _sigmoid(gates[n_h + j, n])
+            g = _tanh(gates[2 * n_h + j, n])
+            o = _sigmoid(gates[3 * n_h + j, n])
+            cj = f * cp[j, n] + i * g
+            cp[j, n] = cj
+            head_in[n_in - n_h + j, n] = o * _tanh(cj)
+    h_out, c_out = head_in[n_in - n_h:].T.copy(), cp.T.copy()
+    out = np.empty((2 * n_act + 1, n_env), dt)
+    _dense(w_heads, b_heads, head_in, out, False)
+    for n in range(n_env):
+        for k in range(n_act):
+            mean[n, k] = out[k, n]
+            z = out[n_act + k, n]
+            std[n, k] = (z if z > 20 else math.log1p(math.exp(z))) + min_std
+        value[n] = out[2 * n_act, n]
+    return mean, std, value, h_out, c_out
+
+
+def pack_step_params(params) -> tuple[np.ndarray, ...]:
+    """The 14 parameters (:class:`FusedNet`'s order) as :func:`_step` takes them: fc1, fc2
+    weight and bias, [W_ih | W_hh], b_ih + b_hh, the heads' weights and biases stacked."""
+    w1, b1, w2, b2, w_ih, b_ih, b_hh, w_hh, wm, bm, ws, bs, wv, bv = (p.detach() for p in params)
+    return (w1.numpy().copy(), b1.numpy().copy(), w2.numpy().copy(), b2.numpy().copy(),
+            torch.cat([w_ih, w_hh], 1).numpy(), (b_ih + b_hh).numpy(),
+            torch.cat([wm, ws, wv]).numpy(), torch.cat([bm, bs, bv]).numpy())
+
+
+def net_step(obs: torch.Tensor, prev_action: torch.Tensor, prev_reward: torch.Tensor,
+             keep: torch.Tensor, h: torch.Tensor, c: torch.Tensor, skip: bool, min_std: float,
+             packed: tuple[np.ndarray, ...]) -> tuple[torch.Tensor, ...]:
+    """One step of the network for a batch of envs in one compiled call (a rollout step;
+    :func:`net_forward` is the training path): obs (N, D), prev_action (N, A), prev_reward,
+    keep (N,), h, c (N, H) and the parameters from :func:`pack_step_params` -> mean, std
+    (N, A), value (N,), h, c (N, H)."""
+    def a(t: torch.Tensor) -> np.ndarray:
+        return np.ascontiguousarray(t.numpy())
+
+    out = _step(a(obs), a(prev_action), a(prev_reward), a(keep.to(obs.dtype)), a(h), a(c),
+                *packed, skip, min_std)
+    return tuple(torch.from_numpy(x) for x in out)
+
+
+@nb.njit(**_JIT)
 def gather_chunks(src, idx, dst):  # pragma: no cover - compiled
     """dst[f, t * B + j] = src[f, t, idx[j]]: chunks ``idx`` of a (F, L, C) array, laid out
     for the network (B = len(idx))."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 import torch
 
@@ -9,6 +10,47 @@ import torch
 def as_numpy(x) -> np.ndarray:
     """A numpy view of a checkpointed array (saved as a tensor) or array-like."""
     return x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+@nb.njit(cache=True)
+def _moments(batch):  # pragma: no cover - compiled
+    """Mean and (population) variance over the rows of ``batch`` (n, d), in float64, summed
+    row by row as numpy's ``mean(0)``/``var(0)`` do: the same bits, without their ~10 temporary
+    arrays (a tenth of a PPO collection step)."""
+    n, d = batch.shape
+    mean = np.zeros(d)
+    for i in range(n):
+        for k in range(d):
+            mean[k] += np.float64(batch[i, k])
+    mean /= n
+    var = np.zeros(d)
+    for i in range(n):
+        for k in range(d):
+            x = np.float64(batch[i, k]) - mean[k]
+            var[k] += x * x
+    var /= n
+    return mean, var
+
+
+@nb.njit(cache=True)
+def _normalize(obs, mean, var, eps, clip):  # pragma: no cover - compiled
+    """float32 (n, d) of ``clip((obs - mean) / sqrt(var + eps), -clip, clip)`` in float64."""
+    n, d = obs.shape
+    sd = np.sqrt(var + eps)
+    out = np.empty((n, d), np.float32)
+    for i in range(n):
+        for k in range(d):
+            z = (np.float64(obs[i, k]) - mean[k]) / sd[k]
+            out[i, k] = min(max(z, -clip), clip)
+    return out
+
+
+def _as_rows(x, dim: int) -> np.ndarray:
+    """``x`` as contiguous (n, dim) rows, float32 or float64 kept (the kernels read both)."""
+    x = np.asarray(x)
+    if x.dtype not in (np.float32, np.float64):
+        x = x.astype(np.float64)
+    return np.ascontiguousarray(x.reshape(-1, dim))
 
 
 class RunningNormalizer:
@@ -28,11 +70,11 @@ class RunningNormalizer:
     def update(self, batch: np.ndarray) -> None:
         if not self.enabled:
             return
-        batch = np.asarray(batch, dtype=np.float64).reshape(-1, self.mean.size)
+        batch = _as_rows(batch, self.mean.size)
         n = batch.shape[0]
         if n == 0:
             return
-        b_mean, b_var = batch.mean(0), batch.var(0)
+        b_mean, b_var = _moments(batch)
         total = self.count + n
         delta = b_mean - self.mean
         self.mean = self.mean + delta * (n / total)
@@ -43,8 +85,9 @@ class RunningNormalizer:
         """Normalised float32 copy of ``obs`` (any leading shape)."""
         if not self.enabled:
             return np.asarray(obs, dtype=np.float32)
-        z = (np.asarray(obs, dtype=np.float64) - self.mean) / np.sqrt(self.var + self.eps)
-        return np.clip(z, -self.clip, self.clip).astype(np.float32)
+        obs = np.asarray(obs)
+        out = _normalize(_as_rows(obs, self.mean.size), self.mean, self.var, self.eps, self.clip)
+        return out.reshape(obs.shape)
 
     def state_dict(self) -> dict:
         return {"mean": self.mean.copy(), "var": self.var.copy(), "count": float(self.count),

@@ -23,10 +23,10 @@ from torch import nn
 from uavflow.agents.base import (
     Agent,
     Policy,
-    gaussian_logp,
     init_linear,
     load_rng_state,
     rng_state,
+    sample_gaussian,
 )
 from uavflow.agents.buffers import compute_gae
 from uavflow.agents.config import PPOConfig, PPOLSTMConfig
@@ -144,13 +144,13 @@ class PPOAgent(Agent):
                 self.normalizer.update(obs)
                 obs_n = self.normalizer(obs)
                 mean, std, value = self._rollout_step(torch.from_numpy(obs_n), t)
-                action = mean + std * torch.randn(mean.shape, generator=self.gen)
-                res = self.collector.step(self.scaler(action.numpy()))
-                self._after_step(action, res.reward * cfg.reward_scale)
-                obs_buf[t], act_buf[t] = obs_n, action.numpy()
-                logp_buf[t] = gaussian_logp(action, mean, std).numpy()
-                value_buf[t] = value.numpy()
+                action, logp_buf[t], env_action = sample_gaussian(
+                    mean, std, torch.randn(mean.shape, generator=self.gen), self.scaler)
+                res = self.collector.step(env_action)
                 reward_buf[t] = res.reward * cfg.reward_scale
+                self._after_step(action, reward_buf[t])
+                obs_buf[t], act_buf[t] = obs_n, action.numpy()
+                value_buf[t] = value.numpy()
                 term_buf[t], trunc_buf[t], valid_buf[t] = res.terminated, res.truncated, res.valid
                 obs = res.obs
             _m, _s, last_value = self._rollout_step(torch.from_numpy(self.normalizer(obs)), T)

@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from uavflow.agents.config import PPOLSTMConfig
-from uavflow.agents.lstm_kernel import FusedNet, gather_chunks, net_forward
+from uavflow.agents.lstm_kernel import FusedNet, gather_chunks, net_step, pack_step_params
 from uavflow.agents.ppo import GaussianHeads, PPOAgent, Trunk
 
 
@@ -75,21 +75,28 @@ class ActorCriticLSTM(nn.Module):
         return xin
 
     @torch.no_grad()
-    def step(self, obs, prev_action, prev_reward, h, c, keep, actor_only: bool = False):
+    def step(self, obs, prev_action, prev_reward, h, c, keep, actor_only: bool = False,
+             packed: tuple | None = None):
         """One step for a batch of envs (state zeroed where ``keep`` is 0): mean, std, value,
-        h, c (``actor_only``: this network's own LSTM, the critic apart)."""
+        h, c (``actor_only``: this network's own LSTM, the critic apart). ``packed``: this
+        network's :meth:`pack`, if the caller holds a current one."""
         if self.critic is not None and not actor_only:
             n_h = self.hidden_size
+            packed = packed or self.pack()
             mean, std, _v, h_a, c_a = self.step(obs, prev_action, prev_reward, h[:, :n_h],
-                                                c[:, :n_h], keep, actor_only=True)
+                                                c[:, :n_h], keep, actor_only=True, packed=packed)
             _m, _s, value, h_v, c_v = self.critic.step(obs, prev_action, prev_reward,
-                                                       h[:, n_h:], c[:, n_h:], keep)
+                                                       h[:, n_h:], c[:, n_h:], keep,
+                                                       packed=(packed[1], None))
             return mean, std, value, torch.cat([h_a, h_v], 1), torch.cat([c_a, c_v], 1)
-        prev = torch.cat([prev_action, prev_reward.unsqueeze(-1)], -1).t()
-        mean, std, value, h, c, _saved = net_forward(
-            obs.t().contiguous(), self._xin(prev), keep.unsqueeze(0), h.t().contiguous(),
-            c.t().contiguous(), self.skip, self.heads.min_std, self._fused_params)
-        return mean[:, 0], std[:, 0], value[:, 0], h.t(), c.t()
+        return net_step(obs, prev_action, prev_reward, keep, h, c, self.skip, self.heads.min_std,
+                        (packed or self.pack())[0])
+
+    def pack(self) -> tuple:
+        """The parameters as :meth:`step` reads them (:func:`pack_step_params`; the critic's
+        second): a snapshot, valid until the parameters change (a rollout packs once)."""
+        return (pack_step_params(self._fused_params),
+                None if self.critic is None else self.critic.pack()[0])
 
     def sequence(self, obs, prev_action, prev_reward, start, h, c):
         """Chunks (B, L, ...) from states (h, c) (B, H); ``start`` (B, L) zeroes the state."""
@@ -138,6 +145,7 @@ class PPOLSTMAgent(PPOAgent):
         self._c0 = torch.zeros(chunks, n, self.net.state_size)
         self._prev_a_buf = torch.zeros(cfg.rollout_steps, n, self.act_dim)
         self._prev_r_buf = torch.zeros(cfg.rollout_steps, n)
+        self._packed = self.net.pack()  # no parameter changes while collecting
 
     def _rollout_step(self, obs: torch.Tensor, t: int):
         cfg = self.config
@@ -153,7 +161,7 @@ class PPOLSTMAgent(PPOAgent):
             self._prev_a_buf[t] = self._prev_a
             self._prev_r_buf[t] = self._prev_r
         mean, std, value, self._h, self._c = self.net.step(
-            obs, self._prev_a, self._prev_r, self._h, self._c, keep
+            obs, self._prev_a, self._prev_r, self._h, self._c, keep, packed=self._packed
         )
         return mean, std, value
 
