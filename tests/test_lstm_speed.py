@@ -209,3 +209,28 @@ def test_cell_is_still_an_lstmcell():
     assert isinstance(net.cell, nn.LSTMCell)
     assert [n for n, _ in net.named_parameters()][4:8] == [
         "cell.weight_ih", "cell.weight_hh", "cell.bias_ih", "cell.bias_hh"]
+
+
+@pytest.mark.parametrize("separate_value", [False, True], ids=["shared", "separate"])
+def test_training_path_gradient_equals_autograd_through_the_fused_node(separate_value):
+    """The update's path (:meth:`ActorCriticLSTM.train_forward`, no autograd engine) sets
+    every parameter's gradient to the bits autograd through :class:`FusedNet` gives."""
+    cfg = PPOLSTMConfig(num_envs=4, rollout_steps=24, chunk_len=8, minibatch_size=32,
+                        separate_value=separate_value)
+    agent = make_agent(cfg, ReachEnv(4, seed=0), seed=0)
+    agent.train_iteration()
+    batch = agent._to_batch(agent._collect())
+    idx = torch.tensor([5, 0, 9, 2])
+    g = torch.Generator().manual_seed(1)
+    inputs = agent._minibatch_inputs(batch, idx)
+    mean, std, value, backward = agent.net.train_forward(*inputs)
+    grads = [torch.randn(x.shape, generator=g) for x in (mean, std, value)]
+    backward(*grads)
+    mine = {n: p.grad.clone() for n, p in agent.net.named_parameters()}
+    agent.optimizer.zero_grad(set_to_none=True)
+    m2, s2, v2, _h, _c = agent.net.fused(*agent._minibatch_inputs(batch, idx))
+    for a, b in ((mean, m2), (std, s2), (value, v2)):
+        assert torch.equal(a, b)
+    torch.autograd.backward((m2, s2, v2), grads)
+    for name, p in agent.net.named_parameters():
+        assert torch.equal(mine[name], p.grad), name

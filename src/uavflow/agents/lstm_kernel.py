@@ -481,33 +481,40 @@ class FusedNet(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, dmean, dstd, dvalue, _dh, _dc):
-        obs, xin, a1, head_in, w2, w_ih, w_heads, lstm, pre_std, skip = ctx.fused
+        saved = ctx.fused
         del ctx.fused  # free the activations as soon as possible
-        n_act, n = pre_std.shape
-        n_f = w2.shape[0]
-        dout = torch.empty(2 * n_act + 1, n, dtype=obs.dtype)
-        _heads_backward(_np(dmean.contiguous()), _np(dstd.contiguous()),
-                        _np(dvalue.contiguous()), pre_std, _np(dout))
-        dw_heads = torch.mm(dout, head_in.t())
-        db_heads = dout.sum(1)
-        dhead = torch.mm(w_heads.t(), dout)
-        n_h = lstm[2].shape[0]
-        dg, _dh0, _dc0 = lstm_backward(_np(dhead[-n_h:]), lstm)
-        dg = torch.from_numpy(dg)
-        dw_hh = torch.mm(dg, torch.from_numpy(lstm[4].reshape(n_h, -1)).t())
-        dw_ih = torch.mm(dg, xin.t())
-        db_lstm = dg.sum(1)
-        dfeats = torch.mm(w_ih[:, :n_f].t(), dg)
-        if skip:
-            dfeats += dhead[:n_f]
-        _tanh_grad(_np(dfeats), _np(xin[:n_f]))
-        dw2 = torch.mm(dfeats, a1.t())
-        db2 = dfeats.sum(1)
-        da1 = torch.mm(w2.t(), dfeats)
-        _tanh_grad(_np(da1), _np(a1))
-        dw1 = torch.mm(da1, obs.t())
-        db1 = da1.sum(1)
-        a, a2 = n_act, 2 * n_act
-        return (None, None, None, None, None, None, None, dw1, db1, dw2, db2, dw_ih, db_lstm,
-                db_lstm.clone(), dw_hh, dw_heads[:a], db_heads[:a], dw_heads[a:a2],
-                db_heads[a:a2], dw_heads[a2:], db_heads[a2:])
+        return (None,) * 7 + net_backward(saved, dmean, dstd, dvalue)
+
+
+def net_backward(saved, dmean: torch.Tensor, dstd: torch.Tensor,
+                 dvalue: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """The gradients of the 14 parameters (:class:`FusedNet`'s order) from those of mean, std
+    (B, L, A) and value (B, L), given what :func:`net_forward` saved."""
+    obs, xin, a1, head_in, w2, w_ih, w_heads, lstm, pre_std, skip = saved
+    n_act, n = pre_std.shape
+    n_f = w2.shape[0]
+    dout = torch.empty(2 * n_act + 1, n, dtype=obs.dtype)
+    _heads_backward(_np(dmean.contiguous()), _np(dstd.contiguous()),
+                    _np(dvalue.contiguous()), pre_std, _np(dout))
+    dw_heads = torch.mm(dout, head_in.t())
+    db_heads = dout.sum(1)
+    dhead = torch.mm(w_heads.t(), dout)
+    n_h = lstm[2].shape[0]
+    dg, _dh0, _dc0 = lstm_backward(_np(dhead[-n_h:]), lstm)
+    dg = torch.from_numpy(dg)
+    dw_hh = torch.mm(dg, torch.from_numpy(lstm[4].reshape(n_h, -1)).t())
+    dw_ih = torch.mm(dg, xin.t())
+    db_lstm = dg.sum(1)
+    dfeats = torch.mm(w_ih[:, :n_f].t(), dg)
+    if skip:
+        dfeats += dhead[:n_f]
+    _tanh_grad(_np(dfeats), _np(xin[:n_f]))
+    dw2 = torch.mm(dfeats, a1.t())
+    db2 = dfeats.sum(1)
+    da1 = torch.mm(w2.t(), dfeats)
+    _tanh_grad(_np(da1), _np(a1))
+    dw1 = torch.mm(da1, obs.t())
+    db1 = da1.sum(1)
+    a, a2 = n_act, 2 * n_act
+    return (dw1, db1, dw2, db2, dw_ih, db_lstm, db_lstm.clone(), dw_hh, dw_heads[:a],
+            db_heads[:a], dw_heads[a:a2], db_heads[a:a2], dw_heads[a2:], db_heads[a2:])

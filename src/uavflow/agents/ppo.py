@@ -34,6 +34,9 @@ from uavflow.agents.optim import FusedAdam, clip_grad_norm
 from uavflow.agents.ppo_loss import METRICS, PPOCoefficients, ppo_loss
 from uavflow.agents.rollout import summarize
 
+#: The batch's tensors :func:`ppo_loss` reads after mean, std and value, in its order.
+LOSS_INPUTS = ("action", "logp", "adv", "ret", "valid")
+
 
 class GaussianHeads(nn.Module):
     """Linear heads: action mean, action std (softplus + floor) and value."""
@@ -121,6 +124,16 @@ class PPOAgent(Agent):
         """(number of units to permute, units per minibatch): steps for the MLP."""
         return self.config.steps_per_update, self.config.minibatch_size
 
+    def _minibatch_gradient(self, batch: dict[str, torch.Tensor], idx: torch.Tensor,
+                            coef: PPOCoefficients) -> dict[str, float]:
+        """Set every parameter's ``.grad`` to the loss's gradient on minibatch ``idx``; return
+        the loss's metrics."""
+        mean, std, value, idx = self._evaluate_minibatch(batch, idx)
+        metrics, grads = ppo_loss(mean, std, value, *(batch[k][idx] for k in LOSS_INPUTS), coef)
+        self.optimizer.zero_grad(set_to_none=True)
+        torch.autograd.backward((mean, std, value), grads)
+        return metrics
+
     # -- shared --------------------------------------------------------------------------
     @property
     def steps_per_iteration(self) -> int:
@@ -184,12 +197,7 @@ class PPOAgent(Agent):
             kl_before, count_before = sums["approx_kl"], count
             perm = torch.randperm(units, generator=self.gen)
             for lo in range(0, units, per_mb):
-                mean, std, value, idx = self._evaluate_minibatch(batch, perm[lo:lo + per_mb])
-                metrics, grads = ppo_loss(mean, std, value, batch["action"][idx],
-                                          batch["logp"][idx], batch["adv"][idx],
-                                          batch["ret"][idx], batch["valid"][idx], coef)
-                self.optimizer.zero_grad(set_to_none=True)
-                torch.autograd.backward((mean, std, value), grads)
+                metrics = self._minibatch_gradient(batch, perm[lo:lo + per_mb], coef)
                 if cfg.max_grad_norm is not None:
                     clip_grad_norm([p.grad for p in self._params], cfg.max_grad_norm)
                 self.optimizer.step()

@@ -22,8 +22,16 @@ import torch
 from torch import nn
 
 from uavflow.agents.config import PPOLSTMConfig
-from uavflow.agents.lstm_kernel import FusedNet, gather_chunks, net_step, pack_step_params
-from uavflow.agents.ppo import GaussianHeads, PPOAgent, Trunk
+from uavflow.agents.lstm_kernel import (
+    FusedNet,
+    gather_chunks,
+    net_backward,
+    net_forward,
+    net_step,
+    pack_step_params,
+)
+from uavflow.agents.ppo import LOSS_INPUTS, GaussianHeads, PPOAgent, Trunk
+from uavflow.agents.ppo_loss import ppo_loss
 
 
 class ActorCriticLSTM(nn.Module):
@@ -66,6 +74,33 @@ class ActorCriticLSTM(nn.Module):
                                                  self.heads.min_std, *self._fused_params)
         _m, _s, value, h_v, c_v = self.critic.fused(obs, xin_v, keep, h[n_h:], c[n_h:])
         return mean, std, value, torch.cat([h_a, h_v]), torch.cat([c_a, c_v])
+
+    def train_forward(self, obs, xin, keep, h, c):
+        """:meth:`fused` without autograd, for the update: mean, std, value and ``backward``,
+        which takes the loss's gradient in (mean, std, value) and sets every parameter's
+        ``.grad`` to what autograd through :meth:`fused` gives (same kernels, no engine)."""
+        if self.critic is None:
+            return self._train_forward_own(obs, xin, keep, h, c)
+        n_h = self.hidden_size
+        xin_v = xin.clone()  # each network writes its trunk's features into the first rows
+        mean, std, v_a, back_a = self._train_forward_own(obs, xin, keep, h[:n_h], c[:n_h])
+        m_c, s_c, value, back_c = self.critic._train_forward_own(obs, xin_v, keep, h[n_h:],
+                                                                 c[n_h:])
+
+        def backward(dmean, dstd, dvalue):  # each network's unused outputs get zeros
+            back_a(dmean, dstd, torch.zeros_like(v_a))
+            back_c(torch.zeros_like(m_c), torch.zeros_like(s_c), dvalue)
+        return mean, std, value, backward
+
+    def _train_forward_own(self, obs, xin, keep, h, c):
+        mean, std, value, _h, _c, saved = net_forward(obs, xin, keep, h, c, self.skip,
+                                                      self.heads.min_std, self._fused_params)
+
+        def backward(dmean, dstd, dvalue):
+            for p, g in zip(self._fused_params, net_backward(saved, dmean, dstd, dvalue),
+                            strict=True):
+                p.grad = g
+        return mean, std, value, backward
 
     def _xin(self, prev: torch.Tensor) -> torch.Tensor:
         """The LSTM input buffer (F + A + 1, n) with ``prev`` (A + 1, n) in its last rows."""
@@ -199,7 +234,8 @@ class PPOLSTMAgent(PPOAgent):
         cfg = self.config
         return cfg.steps_per_update // cfg.chunk_len, cfg.minibatch_size // cfg.chunk_len
 
-    def _evaluate_minibatch(self, batch, idx):
+    def _minibatch_inputs(self, batch, idx):
+        """The network's feature-major inputs for chunks ``idx``: obs, xin, keep, h0, c0."""
         i = idx.numpy()
         n = len(i) * self.config.chunk_len
         obs = torch.empty(batch["obs_fm"].shape[0], n)
@@ -209,6 +245,14 @@ class PPOLSTMAgent(PPOAgent):
         gather_chunks(batch["prev_fm"].numpy(), i, prev.numpy())
         keep = torch.empty(1, n)
         gather_chunks(batch["keep_fm"].numpy(), i, keep.numpy())
-        mean, std, value, _h, _c = self.net.fused(obs, xin, keep.reshape(-1, len(i)),
-                                                  batch["h0_fm"][:, idx], batch["c0_fm"][:, idx])
+        return obs, xin, keep.reshape(-1, len(i)), batch["h0_fm"][:, idx], batch["c0_fm"][:, idx]
+
+    def _evaluate_minibatch(self, batch, idx):
+        mean, std, value, _h, _c = self.net.fused(*self._minibatch_inputs(batch, idx))
         return mean, std, value, idx
+
+    def _minibatch_gradient(self, batch, idx, coef):
+        mean, std, value, backward = self.net.train_forward(*self._minibatch_inputs(batch, idx))
+        metrics, grads = ppo_loss(mean, std, value, *(batch[k][idx] for k in LOSS_INPUTS), coef)
+        backward(*grads)
+        return metrics
