@@ -129,7 +129,8 @@ class PPOAgent(Agent):
         """Set every parameter's ``.grad`` to the loss's gradient on minibatch ``idx``; return
         the loss's metrics."""
         mean, std, value, idx = self._evaluate_minibatch(batch, idx)
-        metrics, grads = ppo_loss(mean, std, value, *(batch[k][idx] for k in LOSS_INPUTS), coef)
+        metrics, grads = ppo_loss(mean, std, value,
+                                  *(batch[k].index_select(0, idx) for k in LOSS_INPUTS), coef)
         self.optimizer.zero_grad(set_to_none=True)
         torch.autograd.backward((mean, std, value), grads)
         return metrics

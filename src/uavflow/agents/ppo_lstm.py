@@ -18,6 +18,7 @@ feature-major copies of the rollout that :meth:`PPOLSTMAgent._to_batch` lays out
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -173,36 +174,36 @@ class PPOLSTMAgent(PPOAgent):
     def _start_rollout(self) -> None:
         cfg, n = self.config, self.config.num_envs
         self._h, self._c = self._init_state(n)
-        self._prev_a = torch.zeros(n, self.act_dim)
-        self._prev_r = torch.zeros(n)
+        # The previous action and reward as numpy (a handful of tiny ops per step: numpy's
+        # are several times cheaper than torch's at this size).
+        self._prev_a = np.zeros((n, self.act_dim), np.float32)
+        self._prev_r = np.zeros(n, np.float32)
         chunks = cfg.rollout_steps // cfg.chunk_len
         self._h0 = torch.zeros(chunks, n, self.net.state_size)
         self._c0 = torch.zeros(chunks, n, self.net.state_size)
-        self._prev_a_buf = torch.zeros(cfg.rollout_steps, n, self.act_dim)
-        self._prev_r_buf = torch.zeros(cfg.rollout_steps, n)
+        self._prev_a_buf = np.zeros((cfg.rollout_steps, n, self.act_dim), np.float32)
+        self._prev_r_buf = np.zeros((cfg.rollout_steps, n), np.float32)
         self._packed = self.net.pack()  # no parameter changes while collecting
 
     def _rollout_step(self, obs: torch.Tensor, t: int):
         cfg = self.config
-        start = torch.from_numpy(self.collector.episode_start)
-        if t < cfg.rollout_steps:
-            if t % cfg.chunk_len == 0:
-                self._h0[t // cfg.chunk_len] = self._h
-                self._c0[t // cfg.chunk_len] = self._c
-        keep = (~start).float()
-        self._prev_a = self._prev_a * keep.unsqueeze(-1)
-        self._prev_r = self._prev_r * keep
+        keep = ~self.collector.episode_start
+        if t < cfg.rollout_steps and t % cfg.chunk_len == 0:
+            self._h0[t // cfg.chunk_len] = self._h
+            self._c0[t // cfg.chunk_len] = self._c
+        self._prev_a *= keep[:, None]
+        self._prev_r *= keep
         if t < cfg.rollout_steps:
             self._prev_a_buf[t] = self._prev_a
             self._prev_r_buf[t] = self._prev_r
         mean, std, value, self._h, self._c = self.net.step(
-            obs, self._prev_a, self._prev_r, self._h, self._c, keep, packed=self._packed
-        )
+            obs, torch.from_numpy(self._prev_a), torch.from_numpy(self._prev_r), self._h,
+            self._c, torch.from_numpy(keep.astype(np.float32)), packed=self._packed)
         return mean, std, value
 
-    def _after_step(self, action: torch.Tensor, scaled_reward) -> None:
-        self._prev_a = action.clamp(-1.0, 1.0)
-        self._prev_r = torch.as_tensor(scaled_reward, dtype=torch.float32)
+    def _after_step(self, action: torch.Tensor, scaled_reward: np.ndarray) -> None:
+        np.clip(action.numpy(), -1.0, 1.0, out=self._prev_a)
+        self._prev_r[:] = scaled_reward
 
     def _to_batch(self, data):
         """The loss's tensors chunk-major (C, L), chunk c = k * num_envs + env; the network's
@@ -222,8 +223,8 @@ class PPOLSTMAgent(PPOAgent):
 
         keep = torch.from_numpy(~data["start"]).float()
         batch["obs_fm"] = feature_major(torch.from_numpy(data["obs"]))
-        batch["prev_fm"] = feature_major(torch.cat([self._prev_a_buf,
-                                                    self._prev_r_buf.unsqueeze(-1)], -1))
+        batch["prev_fm"] = feature_major(torch.from_numpy(np.concatenate(
+            [self._prev_a_buf, self._prev_r_buf[..., None]], -1)))
         batch["keep_fm"] = feature_major(keep.unsqueeze(-1))
         rows = self.net.state_size
         batch["h0_fm"] = self._h0.permute(2, 0, 1).reshape(rows, -1).contiguous()
@@ -253,6 +254,7 @@ class PPOLSTMAgent(PPOAgent):
 
     def _minibatch_gradient(self, batch, idx, coef):
         mean, std, value, backward = self.net.train_forward(*self._minibatch_inputs(batch, idx))
-        metrics, grads = ppo_loss(mean, std, value, *(batch[k][idx] for k in LOSS_INPUTS), coef)
+        metrics, grads = ppo_loss(mean, std, value,
+                                  *(batch[k].index_select(0, idx) for k in LOSS_INPUTS), coef)
         backward(*grads)
         return metrics
