@@ -160,6 +160,11 @@ def main() -> None:
     torch.set_num_threads(2)  # the same two agents with 2 threads, in their own rounds
     two = {(algo, "default", 2): (make_ours(algo, "default", flow, env_config), 2)
            for algo in ("ppo", "ppo-lstm")}
+    # The authors' schedule is update-bound on minibatches of 10,240 steps, where the matrix
+    # products are large enough for a second thread to pay.
+    two[("ppo-lstm", "authors", 2)] = (make_ours("ppo-lstm", "authors", flow, env_config), 2)
+    for preset in ("default", "paper"):  # TD3's 256-wide layers: does a second thread pay?
+        two[("td3", preset, 2)] = (make_ours("td3", preset, flow, env_config), 2)
     rows += bench_ours(two, max(2, args.rounds // 3))
     torch.set_num_threads(1)
     for row in rows:
@@ -197,12 +202,17 @@ def main() -> None:
                      f"120 epochs), {label} time: {1e6 / auth:.0f} s per 1M env steps, a 61M-step "
                      f"run {61e6 / auth / 3600:.2f} h (today's {1e6 / auth_today:.0f} s, "
                      f"{61e6 / auth_today / 3600:.2f} h); target <= 3 h")
+    auth1, auth2 = (by[("uavflow ppo-lstm", "authors", t)] for t in (1, 2))
+    lines.append(f"PPO+LSTM, the authors' schedule with 2 torch threads (the update's matrix "
+                 f"products on both cores): {1e6 / auth2:.0f} s per 1M env steps, a 61M-step run "
+                 f"{61e6 / auth2 / 3600:.2f} h ({auth2 / auth1:.2f}x one thread)")
     for preset, goal in (("paper", 330), ("default", 1200)):
         td3, bound = by[("uavflow td3", preset, 1)], by[("GEMM bound of td3", preset, 1)]
         lines.append(f"TD3 `{preset}` ({agent_preset('td3', preset).updates_per_step:g} "
                      f"updates/step): {td3:,.0f} steps/s (target >= {goal}), "
                      f"{td3 / by[(today_td3, preset, 1)]:.2f}x today's, {td3 / bound:.2f} of "
-                     f"its GEMM bound ({bound:,.0f} steps/s, the same rounds)")
+                     f"its GEMM bound ({bound:,.0f} steps/s, the same rounds); with 2 torch "
+                     f"threads {by[('uavflow td3', preset, 2)]:,.0f} (own rounds)")
     if ("sb3-contrib RecurrentPPO", "default", 1) in by:
         ratio = lstm / by[("sb3-contrib RecurrentPPO", "default", 1)]
         ratio_cpu = (cpu[("uavflow ppo-lstm", "default", 1)]
