@@ -88,6 +88,7 @@ def bench_ours(agents: dict, rounds: int) -> list[dict]:
         rows.append({"agent": name, "preset": preset, "threads": threads,
                      "envs": agent.env.num_envs, "steps_per_iteration": agent.steps_per_iteration,
                      "steps_per_s": float(np.median(r)), "min": min(r), "max": max(r),
+                     "rounds": r,
                      "steps_per_cpu_s": float(np.median(cpu[(algo, preset, threads)]))})
     return rows
 
@@ -168,7 +169,7 @@ def main() -> None:
     rows += bench_ours(two, max(2, args.rounds // 3))
     torch.set_num_threads(1)
     for row in rows:
-        print(row, flush=True)
+        print({k: v for k, v in row.items() if k != "rounds"}, flush=True)
     by = {(r["agent"], r["preset"], r["threads"]): r["steps_per_s"] for r in rows}
     lstm, ppo = by[("uavflow ppo-lstm", "default", 1)], by[("uavflow ppo", "default", 1)]
     lstm_p, ppo_p = by[("uavflow ppo-lstm", "paper", 1)], by[("uavflow ppo", "paper", 1)]
@@ -219,6 +220,27 @@ def main() -> None:
                      / cpu[("sb3-contrib RecurrentPPO", "default", 1)])
         lines.append(f"PPO+LSTM / RecurrentPPO: {ratio:.1f}x wall time, {ratio_cpu:.1f}x CPU "
                      "time (target >= 30x)")
+    # The machine's speed drifts by up to 2x within minutes (a shared VM): a ratio of two
+    # medians can pair a fast phase with a slow one; a ratio within one round cannot.
+    per = {(r["agent"], r["preset"], r["threads"]): r["rounds"] for r in rows}
+    lines += ["", "Paired ratios (the two agents in the same round; median [min, max] over the "
+              f"{args.rounds} rounds), the figures to quote:"]
+    paired = [(("uavflow ppo-lstm", "default", 1), (today, "default", 1),
+              "PPO+LSTM / today's, `default` (target >= 3x)"),
+             (("uavflow ppo-lstm", "paper", 1), (today, "paper", 1),
+              "PPO+LSTM / today's, `paper`"),
+             (("uavflow ppo-lstm", "authors", 1), (today, "paper, epochs=120", 1),
+              "PPO+LSTM / today's, the authors' schedule (target >= 3x)"),
+             (("uavflow ppo-lstm", "default", 1), ("sb3-contrib RecurrentPPO", "default", 1),
+              "PPO+LSTM / RecurrentPPO (target >= 30x)"),
+             (("uavflow td3", "paper", 1), ("GEMM bound of td3", "paper", 1),
+              "TD3 `paper` / its GEMM bound"),
+             (("uavflow td3", "default", 1), ("GEMM bound of td3", "default", 1),
+              "TD3 `default` / its GEMM bound")]
+    for a, b, label in paired:
+        if a in per and b in per:
+            q = np.array(per[a]) / np.array(per[b])
+            lines.append(f"- {label}: {np.median(q):.2f}x [{q.min():.2f}, {q.max():.2f}]")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     from uavflow.io import atomic_write_text
 
