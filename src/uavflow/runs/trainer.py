@@ -55,9 +55,9 @@ from uavflow.runs.checkpoint import load_checkpoint, save_checkpoint
 from uavflow.runs.config import FlowRef, RunConfig, load_run_config
 
 THREAD_CHOICE = (
-    "torch.set_num_threads(training.threads), default 1: the networks are tiny (<= 256 wide), "
-    "so intra-op threading costs more in synchronisation than it gains "
-    "(measured in benchmarks/results/train.md)"
+    "torch.set_num_threads(training.threads), default 1: the networks are tiny (<= 256 wide); "
+    "a second thread gains nothing for PPO and PPO+LSTM and 1.0-1.5x for TD3, and 1 is right "
+    "whenever runs share the cores (measured in benchmarks/results/train_runs/)"
 )
 PACKAGES = ("uavflow", "torch", "numpy", "gymnasium", "pydantic", "numba", "xarray", "typer",
             "rich")
