@@ -5,9 +5,36 @@ from __future__ import annotations
 import pytest
 import torch
 
-from uavflow.agents.base import gaussian_logp
+from uavflow.agents.base import LOG_SQRT_2PI, gaussian_logp
 from uavflow.agents.optim import clip_grad_norm
-from uavflow.agents.ppo_loss import METRICS, PPOCoefficients, ppo_loss, ppo_loss_reference
+from uavflow.agents.ppo_loss import METRICS, PPOCoefficients, ppo_loss
+
+
+def ppo_loss_reference(mean, std, value, action, logp_old, adv, ret, mask,
+                       coef: PPOCoefficients) -> tuple[torch.Tensor, dict[str, float]]:
+    """:func:`ppo_loss` in plain torch ops (the implementation before the fused one): the
+    differentiable loss and the same metrics."""
+    denom = mask.sum().clamp_min(1.0)
+    if coef.normalize_advantages:
+        mu = (adv * mask).sum() / denom
+        sd = (((adv - mu) ** 2 * mask).sum() / denom).sqrt()
+        adv = (adv - mu) / (sd + 1e-8)
+    logp = gaussian_logp(action, mean, std)
+    log_ratio = logp - logp_old
+    ratio = log_ratio.exp()
+    surrogate = torch.min(ratio * adv, ratio.clamp(1 - coef.clip, 1 + coef.clip) * adv)
+    policy_loss = -(surrogate * mask).sum() / denom
+    value_loss = (((value - ret) ** 2) * mask).sum() / denom
+    entropy = ((0.5 + LOG_SQRT_2PI + std.log()).sum(-1) * mask).sum() / denom
+    loss = policy_loss + coef.value_coef * value_loss - coef.entropy_coef * entropy
+    with torch.no_grad():
+        metrics = {"loss": float(loss), "policy_loss": float(policy_loss),
+                   "value_loss": float(value_loss), "entropy": float(entropy),
+                   "approx_kl": float((((ratio - 1) - log_ratio) * mask).sum() / denom),
+                   "clip_frac": float((((ratio - 1).abs() > coef.clip).float() * mask).sum()
+                                      / denom),
+                   "std": float((std.mean(-1) * mask).sum() / denom)}
+    return loss, metrics
 
 
 def _minibatch(seed: int, shape=(16, 80), act_dim: int = 2, spread: float = 0.3):

@@ -88,10 +88,6 @@ def gaussian_logp(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> tor
     return (-0.5 * z * z - std.log() - LOG_SQRT_2PI).sum(-1)
 
 
-def gaussian_entropy(std: torch.Tensor) -> torch.Tensor:
-    return (0.5 + LOG_SQRT_2PI + std.log()).sum(-1)
-
-
 def init_linear(layer: nn.Linear, gain: float) -> nn.Linear:
     nn.init.orthogonal_(layer.weight, gain)
     nn.init.zeros_(layer.bias)

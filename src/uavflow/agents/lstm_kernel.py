@@ -73,6 +73,12 @@ def _sigmoid_impl(x):
 _JIT = {"cache": True, "error_model": "numpy"}  # numpy's error model: no zero-division checks
 
 
+@nb.njit(inline="always", **_JIT)
+def _softplus(z):  # pragma: no cover - compiled
+    """torch's softplus: log(1 + e^z), linear above 20."""
+    return z if z > 20 else math.log1p(math.exp(z))
+
+
 @nb.njit(**_JIT)
 def _bias_tanh(z, b):  # pragma: no cover - compiled
     """z (R, N) <- tanh(z + b[:, None]), in place."""
@@ -197,7 +203,7 @@ def _backward(dhs, keep, w, tcs, acts, cps, dg, dh, dc):  # pragma: no cover - c
 @nb.njit(**_JIT)
 def _heads_forward(out, bias, min_std, mean, pre_std, std, value):  # pragma: no cover
     """out (2A+1, L*B) head products without bias -> mean, std (B, L, A), value (B, L);
-    pre_std (A, L*B) keeps the softplus inputs. Softplus as torch's (linear above 20)."""
+    pre_std (A, L*B) keeps the softplus inputs."""
     n_b, n_t, n_act = mean.shape
     bv = bias[2 * n_act]
     for t in range(n_t):
@@ -207,7 +213,7 @@ def _heads_forward(out, bias, min_std, mean, pre_std, std, value):  # pragma: no
                 mean[b, t, k] = out[k, col] + bias[k]
                 z = out[n_act + k, col] + bias[n_act + k]
                 pre_std[k, col] = z
-                std[b, t, k] = (z if z > 20 else math.log1p(math.exp(z))) + min_std
+                std[b, t, k] = _softplus(z) + min_std
             value[b, t] = out[2 * n_act, col] + bv
 
 
@@ -316,7 +322,7 @@ def _step(obs, prev_action, prev_reward, keep, h, c, w1, b1, w2, b2, w_lstm, b_l
         for k in range(n_act):
             mean[n, k] = out[k, n]
             z = out[n_act + k, n]
-            std[n, k] = (z if z > 20 else math.log1p(math.exp(z))) + min_std
+            std[n, k] = _softplus(z) + min_std
         value[n] = out[2 * n_act, n]
     return mean, std, value, h_out, c_out
 

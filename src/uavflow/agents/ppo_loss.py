@@ -14,10 +14,11 @@ valid steps (``mask``) of a minibatch:
   and mean std.
 
 Sums are accumulated in float64 (torch sums float32 pairwise), so the loss equals torch's to
-float32 rounding; :func:`ppo_loss_reference` is the same loss in plain torch ops, which the
-tests compare against. The gradient follows torch's conventions where the loss has kinks: the
-clamp passes gradient on the closed interval, and a tie of the two surrogate terms (``r``
-inside the interval) gives the unclipped term's gradient, as torch's half-and-half split does.
+float32 rounding; ``tests/test_ppo_loss.py`` holds the same loss in plain torch ops (the
+implementation before this one) and compares against it. The gradient follows torch's
+conventions where the loss has kinks: the clamp passes gradient on the closed interval, and a
+tie of the two surrogate terms (``r`` inside the interval) gives the unclipped term's
+gradient, as torch's half-and-half split does.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numba as nb
 import numpy as np
 import torch
 
-from uavflow.agents.base import LOG_SQRT_2PI, gaussian_entropy, gaussian_logp
+from uavflow.agents.base import LOG_SQRT_2PI
 
 METRICS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "std")
 
@@ -129,30 +130,3 @@ def ppo_loss(mean: torch.Tensor, std: torch.Tensor, value: torch.Tensor, action:
           grads[0].numpy().reshape(-1, n_act), grads[1].numpy().reshape(-1, n_act),
           grads[2].numpy().reshape(-1), out)
     return dict(zip(("loss", *METRICS), out.tolist(), strict=True)), grads
-
-
-def ppo_loss_reference(mean, std, value, action, logp_old, adv, ret, mask,
-                       coef: PPOCoefficients) -> tuple[torch.Tensor, dict[str, float]]:
-    """:func:`ppo_loss` in plain torch ops (the implementation before the fused one): the
-    differentiable loss and the same metrics."""
-    denom = mask.sum().clamp_min(1.0)
-    if coef.normalize_advantages:
-        mu = (adv * mask).sum() / denom
-        sd = (((adv - mu) ** 2 * mask).sum() / denom).sqrt()
-        adv = (adv - mu) / (sd + 1e-8)
-    logp = gaussian_logp(action, mean, std)
-    log_ratio = logp - logp_old
-    ratio = log_ratio.exp()
-    surrogate = torch.min(ratio * adv, ratio.clamp(1 - coef.clip, 1 + coef.clip) * adv)
-    policy_loss = -(surrogate * mask).sum() / denom
-    value_loss = (((value - ret) ** 2) * mask).sum() / denom
-    entropy = (gaussian_entropy(std) * mask).sum() / denom
-    loss = policy_loss + coef.value_coef * value_loss - coef.entropy_coef * entropy
-    with torch.no_grad():
-        metrics = {"loss": float(loss), "policy_loss": float(policy_loss),
-                   "value_loss": float(value_loss), "entropy": float(entropy),
-                   "approx_kl": float((((ratio - 1) - log_ratio) * mask).sum() / denom),
-                   "clip_frac": float((((ratio - 1).abs() > coef.clip).float() * mask).sum()
-                                      / denom),
-                   "std": float((std.mean(-1) * mask).sum() / denom)}
-    return loss, metrics
