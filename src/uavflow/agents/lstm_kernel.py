@@ -7,7 +7,9 @@ the heads and their layout copies. Here every activation is laid out feature-maj
 ``(features, L * B)`` with the chunk (batch) index innermost and contiguous: each layer is one
 ``torch.mm`` and everything between the products (bias, tanh, the recurrence, softplus) is
 one numba loop that the compiler vectorises across chunks. The backward pass is written out
-by hand and returns every parameter's gradient at once; the PPO loss stays in torch.
+by hand and returns every parameter's gradient at once (:func:`net_backward`; the loss is
+:mod:`uavflow.agents.ppo_loss`). A rollout step, one column per env, runs the whole network
+in one call (:func:`net_step`) with the same formulas.
 
 Activations: in float32, ``tanh`` is a rational approximation (Eigen's, max abs error
 3.4e-7 against float64 tanh, vs 1.0e-7 for libm's tanhf) and ``sigmoid(x) = (1 +
