@@ -31,8 +31,10 @@ def _summary_title(doc: dict[str, Any]) -> str:
     who = (f"{p['algo']} {p['checkpoint']} ({p['run']})" if p["kind"] == "policy"
            else f"baseline {p['name']}")
     mode = "deterministic" if p.get("deterministic", True) else "stochastic"
-    title = (f"{who} — {doc['episodes']} episodes, seed {doc['seed']}, {mode}, "
-             f"flow {Path(doc['flow']['path']).name}")
+    flow = doc["flow"]
+    where = (f"family {flow['family_name']}, {flow['split']} layouts" if flow.get("family")
+             else f"flow {Path(flow['path']).name}")
+    title = f"{who} — {doc['episodes']} episodes, seed {doc['seed']}, {mode}, {where}"
     label = doc.get("protocol")
     return title if not label else f"{title} — {label['label']}"
 
@@ -58,6 +60,22 @@ def _summary_table(doc: dict[str, Any]) -> Table:
     return table
 
 
+def _layout_table(doc: dict[str, Any]) -> Table | None:
+    """SR and CR per layout of a result over several layouts (None for one layout)."""
+    by = doc["summary"].get("by_layout")
+    if not by:
+        return None
+    table = Table()
+    for col, justify in (("layout", "left"), ("episodes", "right"), ("SR", "right"),
+                         ("CR", "right")):
+        table.add_column(col, justify=justify, style="bold cyan" if col == "layout" else None)
+    for lid, row in by.items():
+        rates = row["rates"] or {}
+        table.add_row(lid, str(row["episodes"]),
+                      *(_rate(rates[k]) if k in rates else "-" for k in ("success", "crash")))
+    return table
+
+
 EVAL_HELP = (
     "Fly N fixed episodes and report outcome rates with Wilson 95% intervals.\n\n"
     "Episode e is the same start/target/heading/snapshot draw for every policy evaluated with "
@@ -78,8 +96,9 @@ def eval_cmd(
         help="best (the default; last for a run that never evaluated during training), "
              "last, selected (see uavflow select), step_<n> or a checkpoint file."),
     flow: Path | None = typer.Option(
-        None, "--flow", help="Flow file (default: the run's held-out record; for a baseline "
-                             "without a run, the built-in held-out record)."),
+        None, "--flow", help="Flow file (default: the run's held-out record, or its family's "
+                             "test layouts; for a baseline without a run, the built-in "
+                             "held-out record), or a city family's manifest (see --split)."),
     episodes: int = typer.Option(1000, "--episodes", "-n", min=1, help="Episodes to fly."),
     seed: int = typer.Option(0, "--seed", help="Fixes the episodes: same seed, same draws."),
     stochastic: bool = typer.Option(False, "--stochastic",
@@ -104,6 +123,12 @@ def eval_cmd(
         None, "--start-frame", metavar="N",
         help="Start every episode at frame N (the eval env's start_frames become (N, N+1)); "
              "nothing else of the task changes. Labelled as --record is."),
+    split: str | None = typer.Option(
+        None, "--split", metavar="train|val|test",
+        help="For a city family (a run trained on one, or a manifest given with --flow): "
+             "fly this split's layouts on their held-out records (default: test, the "
+             "layouts no training or selection saw). SR/CR are reported per layout and "
+             "pooled."),
     reference: bool = typer.Option(
         False, "--reference", help="Also set the flights against the optimal reference of "
                                    "the same episodes: T_lower (level set), T_upper "
@@ -138,14 +163,18 @@ def eval_cmd(
         fly: Callable[..., Any] = functools.partial(evaluate_baseline, policy)
         if policy == "optimal":
             from uavflow.reference.episodes import evaluate_optimal as fly
+        if policy == "optimal" and split is not None:
+            raise UavflowError("the optimal reference flies one record; --split names a "
+                               "family's layouts")
+        extra = {} if split is None else {"split": split}
         if run is None:
             cfg = baseline_env_config(env_preset, sets)
-            result = fly(flow, cfg, episodes, seed, envs)
+            result = fly(flow, cfg, episodes, seed, envs, **extra)
         else:
             if sets or env_preset != "default":
                 raise UavflowError("--env-preset/--set apply to baselines without a run; a "
                                    "run's baseline uses the run's env config")
-            result = fly(flow, None, episodes, seed, envs, run_dir=run)
+            result = fly(flow, None, episodes, seed, envs, run_dir=run, **extra)
         out_dir = out or (run / "eval" if run is not None else Path("runs") / "baselines")
     else:
         assert run is not None
@@ -153,7 +182,8 @@ def eval_cmd(
             raise UavflowError("--env-preset/--set apply to baselines only; a run is "
                                "evaluated on its own env config")
         result = evaluate_run(run, checkpoint or _default_checkpoint(run), flow, episodes,
-                              seed, stochastic, envs, record=record, start_frame=start_frame)
+                              seed, stochastic, envs, record=record, start_frame=start_frame,
+                              split=split)
         out_dir = out or run / "eval"
     paths = write_result(result, out_dir, name)
     doc = load_result(paths["json"])
@@ -168,6 +198,9 @@ def eval_cmd(
         return
     say(console, _summary_title(doc))
     console.print(_summary_table(doc))
+    layouts = _layout_table(doc)
+    if layouts is not None:
+        console.print(layouts)
     if ref is not None:
         say(console, "optimal reference of the same episodes (T in h/U∞, ratios in env steps)")
         console.print(_reference_table(ref))

@@ -22,10 +22,13 @@ def train(
     config: Path | None = typer.Option(None, "--config", help="A JSON run config (examples/)."),
     env_preset: str | None = typer.Option(
         None, "--env-preset", help="Env preset (paper, default, head_vel), as --set env.preset."),
-    flow: Path | None = typer.Option(None, "--flow", help="Flow file (default: built-in)."),
+    flow: Path | None = typer.Option(
+        None, "--flow", help="Flow file (default: built-in), or a city family's manifest "
+                             "(uavflow flow generate -c urban-family): train on its train "
+                             "layouts, evaluate during training on its val layouts."),
     eval_flow: Path | None = typer.Option(
         None, "--eval-flow", help="Held-out flow for evaluation (default: the --flow file, or "
-                                  "the built-in held-out flow)."),
+                                  "the built-in held-out flow; a family's val layouts)."),
     steps: int | None = typer.Option(None, "--steps", help="Total env steps to train to."),
     seed: int | None = typer.Option(None, "--seed", help="Seed (default 0)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where runs/<id>/ goes."),

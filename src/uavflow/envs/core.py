@@ -23,7 +23,14 @@ from uavflow.envs import kernel as K
 from uavflow.envs.config import Area, EnvConfig, resolve_time_mode
 from uavflow.envs.config3d import EnvConfig3D
 from uavflow.envs.dynamics import flow_arrays, stacked_flow_arrays
-from uavflow.envs.layouts import EnvLayout, check_budget, check_shared_grid, named_layouts
+from uavflow.envs.layouts import (
+    EnvLayout,
+    FamilyFlow,
+    check_budget,
+    check_shared_grid,
+    is_manifest,
+    named_layouts,
+)
 from uavflow.envs.reward import N_TERMS, TERMS, reward_params
 from uavflow.envs.sensors import N_RAYS, ray_layout
 from uavflow.errors import ConfigError, UavflowError
@@ -49,7 +56,10 @@ def resolve_flow(flow: FlowLike) -> FlowField:
 
 def resolve_layouts(flow: LayoutsLike) -> tuple[tuple[EnvLayout, ...], bool]:
     """The layouts an env flies, and whether they were given as layouts (a sequence) rather
-    than as one record (its one layout is then named after the record)."""
+    than as one record (its one layout is then named after the record). A family manifest's
+    path flies its training layouts on their training records (:class:`FamilyFlow`)."""
+    if isinstance(flow, str | os.PathLike) and is_manifest(flow):
+        flow = FamilyFlow(flow)
     if isinstance(flow, Sequence) and not isinstance(flow, str):
         return named_layouts(flow), True
     f = resolve_flow(flow)

@@ -1,4 +1,5 @@
-"""The env factory: the batched env an env config is for, on a 2D or a 3D flow record."""
+"""The env factory: the batched env an env config is for, on a 2D or a 3D flow record or on
+one split of a city family."""
 
 from __future__ import annotations
 
@@ -8,15 +9,19 @@ import gymnasium as gym
 
 from uavflow.envs.config import EnvConfig
 from uavflow.envs.config3d import EnvConfig3D
+from uavflow.envs.layouts import FamilyFlow, is_manifest
 from uavflow.envs.zermelo import ZermeloConfig, ZermeloVectorEnv
 from uavflow.errors import ConfigError
 from uavflow.flow.dataset import FlowField, FlowField3D, is_volume, open_flow, open_flow3d
 
-AnyFlow = FlowField | FlowField3D
+AnyFlow = FlowField | FlowField3D | FamilyFlow
 
 
-def open_any_flow(path: str | Path) -> AnyFlow:
-    """Open and validate a 2D or a 3D (volume) flow record, whichever the file is."""
+def open_any_flow(path: str | Path, split: str = "train", record: str = "train") -> AnyFlow:
+    """Open and validate a 2D or a 3D (volume) flow record, whichever the file is; a family
+    manifest (``.json``) as its ``split``'s layouts on their ``record``."""
+    if is_manifest(path):
+        return FamilyFlow(path, split, record)
     return open_flow3d(path) if is_volume(path) else open_flow(path)
 
 
@@ -27,6 +32,9 @@ def make_env(flow: AnyFlow | str, env_config: EnvConfig | EnvConfig3D | ZermeloC
     if isinstance(flow, str):
         flow = open_any_flow(flow)
     volume = isinstance(flow, FlowField3D)
+    if isinstance(flow, FamilyFlow) and not isinstance(env_config, EnvConfig):
+        raise ConfigError(f"a city family ({flow.path}) flies the 2D urban env; this run's "
+                          f"env is {type(env_config).__name__}")
     if isinstance(env_config, EnvConfig3D):
         if not volume:
             raise ConfigError("env_kind 'urban3d' needs a 3D flow record (dims time, z, y, x; "

@@ -9,9 +9,11 @@ for the kernels, up to a budget (:data:`MAX_FLOW_BYTES`, :func:`check_budget`).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import os
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from pathlib import Path
+from typing import Any, Protocol, overload
 
 import numpy as np
 
@@ -93,6 +95,65 @@ def family_layouts(layouts: Sequence[FamilyLayoutLike], record: str = "train"
                  for lay in layouts)
 
 
+class FamilyFlow(Sequence[EnvLayout]):
+    """One split of a city family (a manifest of ``uavflow flow generate -c urban-family``)
+    as an env flies it: the ``split``'s layouts ("train", "val" or "test"), each on its
+    ``record`` ("train" or "heldout") with its own start and target areas.
+
+    A sequence of :class:`EnvLayout` (so an env takes it as its ``flow``), plus what runs and
+    evaluations freeze of it: the manifest ``path``, ``digests`` (layout id -> the content
+    digest the manifest froze for that record, which the records here were checked against)
+    and ``family_key`` (the identity of the whole family: every layout's id, split and
+    records, so that a run's test split is the one it was split from). ``v_ref`` is the
+    largest of its records' (what an env's speed caps scale with, as for several layouts).
+    """
+
+    def __init__(self, manifest: str | os.PathLike[str], split: str = "train",
+                 record: str = "train", verify: bool = True) -> None:
+        from uavflow.flow.family import RECORDS, check_record, family_key, read_manifest
+
+        if record not in RECORDS:
+            raise ConfigError(f"unknown family record {record!r}; choose one of "
+                              f"{', '.join(RECORDS)}")
+        family, _ = read_manifest(manifest)
+        members = family.split(split)
+        if not members:
+            raise ConfigError(f"family {family.path} has no {split} layouts")
+        for lay in members:
+            check_record(family, lay, record, verify)
+        self.path = Path(manifest).expanduser().resolve()
+        self.name = family.spec.name
+        self.split, self.record = split, record
+        self.digests = {lay.id: lay.digests[record] for lay in members}
+        self.family_key = family_key(family)
+        self.layouts = family_layouts(members, record)
+        self.v_ref = max(lay.flow.v_ref for lay in self.layouts)
+        self.attrs = {"title": f"family {self.name}: {split} layouts, {record} records"}
+
+    @overload
+    def __getitem__(self, index: int) -> EnvLayout: ...
+    @overload
+    def __getitem__(self, index: slice) -> Sequence[EnvLayout]: ...
+    def __getitem__(self, index: int | slice) -> EnvLayout | Sequence[EnvLayout]:
+        return self.layouts[index]
+
+    def __len__(self) -> int:
+        return len(self.layouts)
+
+    def __iter__(self) -> Iterator[EnvLayout]:
+        return iter(self.layouts)
+
+    def __repr__(self) -> str:
+        return (f"FamilyFlow({str(self.path)!r}, split={self.split!r}, "
+                f"record={self.record!r}: {len(self)} layouts)")
+
+
+def is_manifest(path: str | os.PathLike[str]) -> bool:
+    """Whether a flow argument names a family manifest (a ``.json`` file) rather than a
+    record."""
+    return Path(path).suffix.lower() == ".json"
+
+
 def check_shared_grid(layouts: Sequence[EnvLayout]) -> None:
     """Refuse, naming the layout, one whose domain, grid shape, grid spacing, frames, frame
     spacing, start time or periodicity differs from the first layout's."""
@@ -149,5 +210,6 @@ def check_budget(layouts: Sequence[EnvLayout], max_bytes: int | None) -> None:
             "raise max_flow_bytes")
 
 
-__all__ = ["MAX_FLOW_BYTES", "EnvLayout", "FamilyLayoutLike", "check_budget",
-           "check_shared_grid", "family_layouts", "named_layouts", "packed_bytes"]
+__all__ = ["MAX_FLOW_BYTES", "EnvLayout", "FamilyFlow", "FamilyLayoutLike", "check_budget",
+           "check_shared_grid", "family_layouts", "is_manifest", "named_layouts",
+           "packed_bytes"]

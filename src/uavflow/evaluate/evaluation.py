@@ -28,6 +28,7 @@ import numpy as np
 from uavflow._version import __version__
 from uavflow.envs.config import EnvConfig
 from uavflow.envs.factory import make_env, open_any_flow
+from uavflow.envs.layouts import FamilyFlow, is_manifest
 from uavflow.errors import UavflowError
 from uavflow.evaluate.baselines import BASELINES, make_baseline
 from uavflow.flights.pilots import LearnedPilot, Pilot
@@ -100,21 +101,35 @@ def _same_geometry(a: Any, b: Any) -> str | None:
     return None
 
 
-def _flow_for_run(run: RunInfo, flow: str | os.PathLike[str] | None) -> Any:
-    """The run's flow record to fly (2D or 3D, as the run's)."""
-    from uavflow.runs.trainer import checked_flow_path, locate_flow
+def _flow_for_run(run: RunInfo, flow: str | os.PathLike[str] | None,
+                  split: str | None = None) -> Any:
+    """The flow to fly a run's policy on (2D or 3D, as the run's): by default the run's
+    evaluation record, or for a run trained on a city family that family's ``split`` (by
+    default its test layouts, held-out records); else the file ``flow``, a record of the
+    run's geometry or a family manifest (its ``split``, by default the test layouts)."""
+    from uavflow.runs.trainer import family_test_flow, locate_flow, open_ref
 
     cfg = run.config
     if flow is None:  # the run's evaluation record: the held-out one for built-in runs
         try:
-            return open_any_flow(checked_flow_path(cfg.eval_flow, "the run's evaluation flow"))
+            if cfg.eval_flow.family is not None:
+                return family_test_flow(cfg.eval_flow, split or "test",
+                                        "the run's evaluation family")
+            if split is not None:
+                raise UavflowError(f"run {run.run_id} was not trained on a city family, so "
+                                   f"it has no {split} split; pass a family with --flow")
+            return open_ref(cfg.eval_flow, "the run's evaluation flow")
         except UavflowError as exc:
             raise UavflowError(f"{exc}; pass --flow") from None
-    field = open_any_flow(_existing(flow))
+    path = _existing(flow)
+    if is_manifest(path):
+        return FamilyFlow(path, split or "test", "heldout")
+    if split is not None:
+        raise UavflowError(f"--split {split} applies to a city family; {path} is a record")
+    field = open_any_flow(path)
     train_path = locate_flow(cfg.flow, generate=False)
-    reference = open_any_flow(train_path) if train_path is not None else None
-    if reference is not None:
-        why = _same_geometry(field, reference)
+    if cfg.flow.family is None and train_path is not None:  # a family has many geometries
+        why = _same_geometry(field, open_any_flow(train_path))
         if why:
             raise UavflowError(f"flow {flow} does not have the geometry of run {run.run_id}'s "
                                f"training flow ({why})")
@@ -146,21 +161,35 @@ def result_flow_path(flow: dict[str, Any]) -> Path:
 def _existing(path: str | os.PathLike[str]) -> Path:
     p = Path(path)
     if not p.is_file():
-        raise UavflowError(f"flow file {p} does not exist")
+        what = "family manifest" if is_manifest(p) else "flow file"
+        raise UavflowError(f"{what} {p} does not exist")
     return p
+
+
+def _family_meta(flow: FamilyFlow) -> dict[str, Any]:
+    """The ``flow`` section of a result that flew one split of a city family: the manifest,
+    the split and record, each layout's record digest, their digest and the family's key."""
+    return {"path": str(flow.path), "family": str(flow.path), "family_name": flow.name,
+            "split": flow.split, "record": flow.record, "family_key": flow.family_key,
+            "layouts": dict(flow.digests), "digest": content_digest(dict(flow.digests)),
+            "sha256": sha256_file(flow.path), "builtin": None, "title": flow.attrs["title"]}
 
 
 def _meta(flow: Any, env_config: Any, seed: int, episodes: int, num_envs: int
           ) -> dict[str, Any]:
     path = flow.path
+    if isinstance(flow, FamilyFlow):
+        section = _family_meta(flow)
+    else:
+        section = {"path": str(path) if path else None,
+                   "sha256": sha256_file(path) if path else None,
+                   "digest": content_digest(content_parts(path)) if path else None,
+                   "builtin": builtin_of_path(path) if path else None,
+                   "title": flow.attrs.get("title")}
     return {
         # The file flown here, its bytes' sha256, and what the record is: its content digest
         # and, for a built-in record, its name (the same on every machine).
-        "flow": {"path": str(path) if path else None,
-                 "sha256": sha256_file(path) if path else None,
-                 "digest": content_digest(content_parts(path)) if path else None,
-                 "builtin": builtin_of_path(path) if path else None,
-                 "title": flow.attrs.get("title")},
+        "flow": section,
         "env": env_config.model_dump(mode="json"),
         # num_envs (with the seed) defines the episode set; fewer episodes than num_envs run
         # on fewer sub-envs, which flies the same episodes (each sub-env's first).
@@ -193,12 +222,12 @@ def protocol(record: str | None, start_frame: int | None) -> dict[str, Any] | No
 def _protocol_setting(run: RunInfo, label: dict[str, Any]) -> tuple[Any, Any]:
     """The flow record and eval env config an evaluation labelled ``label`` flies: the run's
     own eval env with only its start frames fixed, on the record the label names."""
-    from uavflow.runs.trainer import checked_flow_path
+    from uavflow.runs.trainer import open_ref
 
     cfg = run.config
     env_config = cfg.eval_env
     if label["record"] == "train":
-        field = open_any_flow(checked_flow_path(cfg.flow, "the run's training flow"))
+        field = open_ref(cfg.flow, "the run's training flow")
     else:
         field = _flow_for_run(run, None)
     n = label["start_frame"]
@@ -212,14 +241,18 @@ def _protocol_setting(run: RunInfo, label: dict[str, Any]) -> tuple[Any, Any]:
 def evaluate_run(run_dir: str | os.PathLike[str], checkpoint: str | os.PathLike[str] = "best",
                  flow: str | os.PathLike[str] | None = None, episodes: int = DEFAULT_EPISODES,
                  seed: int = 0, stochastic: bool = False, num_envs: int = DEFAULT_ENVS,
-                 record: str | None = None, start_frame: int | None = None) -> EvalResult:
+                 record: str | None = None, start_frame: int | None = None,
+                 split: str | None = None) -> EvalResult:
     """Fly ``episodes`` episodes with a run's policy on the run's evaluation env config, by
-    default on its evaluation (held-out) flow record.
+    default on its evaluation (held-out) flow record, or, for a run trained on a city
+    family, on the family's test layouts (held-out records).
 
-    ``record`` (``train`` or ``heldout``) flies that one of the run's records instead, and
-    ``start_frame`` starts every episode at that frame (the eval env's ``start_frames``
-    become ``(N, N + 1)``); the result is then labelled (``meta["protocol"]``, see
-    :func:`protocol`). Nothing else of the task changes."""
+    ``flow`` flies another record of the run's geometry, or a family manifest's ``split``
+    (by default its test layouts); ``split`` alone flies that split of the run's own family
+    (checkpoint selection flies ``val``). ``record`` (``train`` or ``heldout``) flies that
+    one of the run's records instead, and ``start_frame`` starts every episode at that frame
+    (the eval env's ``start_frames`` become ``(N, N + 1)``); the result is then labelled
+    (``meta["protocol"]``, see :func:`protocol`). Nothing else of the task changes."""
     from uavflow.runs import load_policy
 
     run = open_run(run_dir)
@@ -227,9 +260,12 @@ def evaluate_run(run_dir: str | os.PathLike[str], checkpoint: str | os.PathLike[
     if flow is not None and (record, start_frame) != (None, None):
         raise UavflowError("a record and a start frame apply to the run's own records, not "
                            "to a flow file: give one or the other")
+    if split is not None and (record, start_frame) != (None, None):
+        raise UavflowError("a split names a family's layouts for the standard test; a record "
+                           "or a start frame departs from it: give one or the other")
     ckpt = checkpoint_path(run, checkpoint)
     if label is None:
-        field, env_config = _flow_for_run(run, flow), run.config.eval_env
+        field, env_config = _flow_for_run(run, flow, split), run.config.eval_env
     else:
         field, env_config = _protocol_setting(run, label)
     policy = load_policy(run.path, ckpt, seed=seed)
@@ -259,10 +295,15 @@ def trained_on(config: Any) -> dict[str, Any]:
     """Which records a run was trained and is evaluated on (built-in name or path), and the
     identity of its evaluation record."""
     def name(ref: Any) -> str:
+        if ref.family is not None:
+            return f"{ref.family} ({ref.split})"
         return str(ref.builtin or ref.path)
 
-    return {"flow": name(config.flow), "eval_flow": name(config.eval_flow),
-            "eval_key": config.eval_flow.key}
+    out = {"flow": name(config.flow), "eval_flow": name(config.eval_flow),
+           "eval_key": config.eval_flow.key}
+    if config.eval_flow.family is not None:  # its standard test: the family's test split
+        out["family_key"] = config.eval_flow.family_key
+    return out
 
 
 def flew_own_record(doc: dict[str, Any]) -> bool:
@@ -270,8 +311,13 @@ def flew_own_record(doc: dict[str, Any]) -> bool:
     results without the facts to tell)."""
     from uavflow.flow.identity import record_key
 
-    key = doc.get("pilot", {}).get("trained_on", {}).get("eval_key")
+    trained = doc.get("pilot", {}).get("trained_on", {})
+    key = trained.get("eval_key")
     flow = doc.get("flow", {})
+    if trained.get("family_key") is not None or flow.get("family") is not None:
+        # a family run's own test: its family's test layouts on their held-out records
+        return (trained.get("family_key") == flow.get("family_key")
+                and (flow.get("split"), flow.get("record")) == ("test", "heldout"))
     if key is None:
         return True
     if key.startswith("sha256:"):
@@ -304,40 +350,53 @@ PilotFactory = Callable[[FlowField, EnvConfig, Any, int, int, int], Pilot]
 def evaluate_baseline(name: str, flow: str | os.PathLike[str] | FlowField | None = None,
                       env_config: EnvConfig | None = None, episodes: int = DEFAULT_EPISODES,
                       seed: int = 0, num_envs: int = DEFAULT_ENVS,
-                      run_dir: str | os.PathLike[str] | None = None) -> EvalResult:
+                      run_dir: str | os.PathLike[str] | None = None,
+                      split: str | None = None) -> EvalResult:
     """Fly a baseline (``straight`` or ``planner``), as :func:`evaluate_pilot` flies one.
     (The optimal reference's controls: :func:`uavflow.reference.episodes.evaluate_optimal`.)"""
     if name not in BASELINES:
         raise UavflowError(f"unknown policy {name!r}; baselines: {', '.join(BASELINES)}")
     return evaluate_pilot(name, lambda field, cfg, env, *_: make_baseline(name, env), flow,
-                          env_config, episodes, seed, num_envs, run_dir)
+                          env_config, episodes, seed, num_envs, run_dir, split)
 
 
 def evaluate_pilot(name: str, make_pilot: PilotFactory,
                    flow: str | os.PathLike[str] | FlowField | None = None,
                    env_config: EnvConfig | None = None, episodes: int = DEFAULT_EPISODES,
                    seed: int = 0, num_envs: int = DEFAULT_ENVS,
-                   run_dir: str | os.PathLike[str] | None = None) -> EvalResult:
+                   run_dir: str | os.PathLike[str] | None = None,
+                   split: str | None = None) -> EvalResult:
     """Fly the pilot ``make_pilot`` builds, one that needs no trained policy (recorded as
     baseline ``name``). With ``run_dir``, on that run's evaluation env and flow (paired with
-    the run's own evaluations); else on ``flow`` (default: the built-in held-out record)
+    the run's own evaluations); else on ``flow`` (default: the built-in held-out record; a
+    family manifest flies its ``split``, by default the test layouts, held-out records)
     with ``env_config`` (default: the ``default`` preset; on the built-in held-out record
-    its ``flow_speed`` is the built-in training record's, as in a run trained there)."""
+    its ``flow_speed`` is the built-in training record's, as in a run trained there, and on
+    a family that of the family's training layouts)."""
     run = None
     if run_dir is not None:
         run = open_run(run_dir)
-        field = _flow_for_run(run, flow if not isinstance(flow, FlowField) else None)
+        field = _flow_for_run(run, flow if not isinstance(flow, FlowField) else None, split)
         env_config = run.config.eval_env
     else:
         from uavflow.flow.builtin import default_flow_path, default_flow_paths
 
+        path = None if flow is None or isinstance(flow, FlowField) else _existing(flow)
         if isinstance(flow, FlowField):
             field = flow
-        elif flow is None:
+        elif path is not None and is_manifest(path):
+            field = FamilyFlow(path, split or "test", "heldout")
+        elif split is not None:
+            raise UavflowError(f"--split {split} applies to a city family's manifest")
+        elif path is None:
             field = open_flow(default_flow_path("heldout"))
         else:
-            field = open_flow(_existing(flow))
+            field = open_flow(path)
         env_config = env_config or EnvConfig.preset("default")
+        if isinstance(field, FamilyFlow) and env_config.flow_speed is None:
+            # As a run trained on the family flies here: its caps from the training layouts.
+            train = FamilyFlow(field.path, "train", "train")
+            env_config = env_config.model_copy(update={"flow_speed": train.v_ref})
         builtin = default_flow_paths()["heldout"].resolve()
         if (env_config.flow_speed is None and field.path is not None
                 and Path(field.path).resolve() == builtin):
@@ -361,7 +420,11 @@ def default_name(result: EvalResult) -> str:
     (the last part for an evaluation labelled with :func:`protocol`)."""
     p = result.meta["pilot"]
     who = p["checkpoint"] if p["kind"] == "policy" else p["name"]
-    stem = Path(result.meta["flow"]["path"]).stem if result.meta["flow"]["path"] else "flow"
+    flow = result.meta["flow"]
+    if flow.get("family"):
+        stem = f"{flow['family_name']}-{flow['split']}"
+    else:
+        stem = Path(flow["path"]).stem if flow["path"] else "flow"
     tail = "" if p.get("deterministic", True) else "-stochastic"
     label = result.meta.get("protocol")
     if label is not None:  # never the standard test's name
@@ -382,6 +445,8 @@ def write_result(result: EvalResult, out_dir: str | os.PathLike[str], name: str 
         np.savez_compressed(tmp, **result.trajectories,
                             outcome=result.table["outcome"].astype("U16"),
                             start_frame=result.table["start_frame"],
+                            **({"layout": result.table["layout"]} if "layout" in result.table
+                               else {}),
                             target=np.stack([result.table[k] for k in
                                              ("target_x", "target_y", "target_z")
                                              if k in result.table], axis=1))

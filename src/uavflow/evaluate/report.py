@@ -118,6 +118,8 @@ def plot_result(json_path: str | os.PathLike[str], out_dir: str | os.PathLike[st
     json_path, out = Path(json_path), Path(out_dir)
     doc = load_result(json_path)
     traj = load_trajectories(json_path)
+    if doc["flow"].get("family"):
+        return _plot_family(doc, traj, out, max_trajectories, json_path.name + note)
     try:
         flow_path = result_flow_path(doc["flow"])
     except UavflowError as exc:
@@ -146,6 +148,35 @@ def plot_result(json_path: str | os.PathLike[str], out_dir: str | os.PathLike[st
             target_radius=radius, title=f"{who}, episode {e} ({outcome})"),
             f"animation of episode {e}"))
     return written
+
+
+def _plot_family(doc: dict[str, Any], traj: dict[str, np.ndarray], out: Path,
+                 max_trajectories: int, what: str) -> list[Written]:
+    """The figures of an evaluation over a city family's layouts: a panel per layout with
+    its flights, and each layout's SR/CR beside the pooled ones (no animation)."""
+    from uavflow.envs.layouts import FamilyFlow
+    from uavflow.plots.family import render_layout_panels, render_layout_rates
+
+    f = doc["flow"]
+    flow = FamilyFlow(f["family"], f["split"], f["record"])
+    if flow.digests != f["layouts"]:
+        raise UavflowError(f"{what}: the family {f['family']} here holds other {f['split']} "
+                           "layouts or records than this result flew")
+    s = doc["summary"]
+    by = s.get("by_layout") or {lay.name: {"episodes": doc["episodes"], "rates": s["rates"]}
+                                for lay in flow}
+    who = _who(doc)
+    tag = (f"{who} on family {f['family_name']}, {f['split']} layouts: SR "
+           f"{100 * s['rates']['success']['rate']:.1f}%, CR "
+           f"{100 * s['rates']['crash']['rate']:.1f}% ({doc['episodes']} episodes)")
+    per_layout = max(1, max_trajectories // len(flow))
+    return [
+        Written(render_layout_panels([(lay.name, lay.flow) for lay in flow], traj,
+                                     out / "trajectories_layouts.png", per_layout, tag, by),
+                f"trajectories of {what}, one panel per layout"),
+        Written(render_layout_rates(by, s["rates"], out / "layout_rates.png", tag),
+                "SR/CR per layout and pooled"),
+    ]
 
 
 def animated_episode(traj: dict[str, np.ndarray]) -> tuple[int, str]:

@@ -8,6 +8,9 @@ maximum of hundreds of noisy 100-episode rates is mostly noise: a checkpoint tha
 ``episodes`` validation episodes of their own seed, picks the best of those and copies it to
 ``checkpoints/selected.pt`` (the table of candidates beside it, ``selected.json``).
 
+A run trained on a city family validates on the family's validation layouts and is tested
+on its test layouts, so validation and test never share a city.
+
 Three disjoint episode sets on the held-out record: training-time evaluations (the run's
 ``training.eval_seed``, 1000003 by default), validation (:data:`VALIDATION_SEED`) and the
 test episodes of ``uavflow eval`` (seed 0). Seeds of the sub-envs are ``seed + i`` for
@@ -74,6 +77,8 @@ def select_checkpoint(run_dir: str | os.PathLike[str], candidates: int = 16,
     if overlaps(t.eval_seed, t.eval_envs):
         raise UavflowError(f"validation seed {seed} overlaps the training-time evaluations "
                            f"(seed {t.eval_seed}, {t.eval_envs} sub-envs)")
+    # A run on a city family validates on its validation layouts (its test is the test ones).
+    split = "val" if run.config.eval_flow.family is not None else None
     pool = [c[3] for c in _candidates(run.path, candidates)]
     last = run.path / "checkpoints" / "last.pt"
     if last.is_file():
@@ -82,7 +87,8 @@ def select_checkpoint(run_dir: str | os.PathLike[str], candidates: int = 16,
         raise UavflowError(f"run {run.run_id} has no evaluated step checkpoints and no last.pt")
     rows = []
     for i, ckpt in enumerate(pool):
-        res = evaluate_run(run.path, ckpt, episodes=episodes, seed=seed, num_envs=num_envs)
+        res = evaluate_run(run.path, ckpt, episodes=episodes, seed=seed, num_envs=num_envs,
+                           split=split)
         rates, ret = res.summary["rates"], res.summary["return"]["mean"]
         rows.append({"checkpoint": ckpt.stem, "success": rates["success"]["rate"],
                      "success_low": rates["success"]["low"],

@@ -882,8 +882,17 @@ def load_family(path: str | os.PathLike[str], verify: bool = True) -> Family:
     return family
 
 
+def family_key(family: Family) -> str:
+    """The identity of a family: a digest of every layout's id, split and records' content
+    digests (so two manifests with one key split the same cities the same way)."""
+    from uavflow.flow.identity import content_digest
+
+    return content_digest({f"{lay.id} {lay.split} {rec}": lay.digests[rec]
+                           for lay in family.layouts for rec in RECORDS})
+
+
 __all__ = ["MANIFEST_NAME", "PAPER_LAYOUT_ID", "RECORDS", "SPLITS", "Family", "FamilySpec",
-           "Layout", "check_record", "generate_family", "layout_areas", "load_family",
+           "Layout", "check_record", "family_key", "generate_family", "layout_areas", "load_family",
            "paper_layout",
            "read_manifest", "read_spec", "record_status", "sample_layout", "sample_layouts",
            "validate_layout"]

@@ -414,6 +414,9 @@ def evaluate_optimal(flow: str | os.PathLike[str] | FlowField | None = None,
 
     def make(field: FlowField, config: EnvConfig, env: Any, episodes: int, seed: int,
              num_envs: int) -> OptimalPilot:
+        if not isinstance(field, FlowField):
+            raise UavflowError("the optimal reference plans on one record; a city family's "
+                               "episodes fly several layouts (fly it on one layout's record)")
         return optimal_pilot(field, config, episodes, seed, num_envs, **kwargs)[0]
 
     return evaluate_pilot("optimal", make, flow, env_config, episodes, seed, num_envs, run_dir)

@@ -14,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from uavflow.envs.layouts import is_manifest
 from uavflow.runs.config import (
     FlowRef,
     RunConfig,
@@ -30,10 +31,13 @@ from uavflow.runs.trainer import (
     check,
     checked_flow_path,
     default_flow_refs,
+    family_ref,
+    family_test_flow,
     flow_ref,
     freeze_flow_constants,
     load_policy,
     locate_flow,
+    open_ref,
     resume_run,
     same_file,
     start_run,
@@ -46,7 +50,9 @@ def prepare(spec: dict[str, Any], flow: str | Path | None = None,
 
     The flow comes from ``flow``, else ``spec["flow"]``, else the built-in training flow (then
     evaluation uses the built-in held-out flow); the eval flow defaults to the training flow.
-    Nothing is written.
+    A city family's manifest trains on its training layouts (training records) and evaluates,
+    during training and checkpoint selection, on its validation layouts (held-out records);
+    ``uavflow eval`` tests on its test layouts. Nothing is written.
     """
     flow = flow or spec.get("flow")
     eval_flow = eval_flow or spec.get("eval_flow")
@@ -54,7 +60,11 @@ def prepare(spec: dict[str, Any], flow: str | Path | None = None,
         flow, builtin_heldout = default_flow_refs()
         eval_flow = eval_flow or builtin_heldout
     ref, field = flow_ref(flow)
-    if eval_flow is None or same_file(eval_flow, flow):
+    if ref.family is not None and eval_flow is None:
+        eval_flow = flow
+    if eval_flow is not None and is_manifest(eval_flow):
+        eval_ref, eval_field = flow_ref(eval_flow, "val", "heldout")
+    elif eval_flow is None or same_file(eval_flow, flow):
         eval_ref, eval_field = ref, field
     else:
         eval_ref, eval_field = flow_ref(eval_flow)
@@ -73,8 +83,11 @@ __all__ = [
     "apply_sets",
     "load_policy",
     "checked_flow_path",
+    "family_ref",
+    "family_test_flow",
     "load_run_config",
     "locate_flow",
+    "open_ref",
     "prepare",
     "read_config_file",
     "resume_run",

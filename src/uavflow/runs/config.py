@@ -61,10 +61,20 @@ class FlowRef(_Frozen):
     current. ``content`` holds the per-item digests of :mod:`uavflow.flow.identity`. Runs
     made before content digests froze the file's ``path`` and whole-file ``sha256``: such a
     path names a built-in record when the file name does (see :meth:`_legacy`).
+
+    A city family's split is named by its manifest (``family``, an absolute path), the
+    ``split`` and the ``record`` its layouts fly; ``content`` then holds each layout's record
+    digest and ``family_key`` the whole family's identity
+    (:func:`uavflow.flow.family.family_key`), so that the test split a run is evaluated on
+    is the one its training and validation layouts were split from.
     """
 
     path: str | None = None
     builtin: str | None = None
+    family: str | None = None
+    split: str | None = None
+    record: str | None = None
+    family_key: str | None = None
     content: dict[str, str] | None = None
     sha256: str | None = None
 
@@ -88,8 +98,14 @@ class FlowRef(_Frozen):
 
     @model_validator(mode="after")
     def _one_source(self) -> FlowRef:
-        if (self.path is None) == (self.builtin is None):
-            raise ValueError("a flow reference names either a path or a built-in record")
+        if sum(v is not None for v in (self.path, self.builtin, self.family)) != 1:
+            raise ValueError("a flow reference names one of a path, a built-in record or a "
+                             "family manifest")
+        if (self.family is None) != (None in (self.split, self.record, self.family_key)):
+            raise ValueError("a family reference names its manifest, split, record and "
+                             "family key (and only a family reference does)")
+        if self.family is not None and self.content is None:
+            raise ValueError("a family reference needs its layouts' content digests")
         if self.content is None and self.sha256 is None:
             raise ValueError("a flow reference needs its content digests (or a sha256)")
         return self
@@ -108,6 +124,8 @@ class FlowRef(_Frozen):
     @property
     def label(self) -> str:
         """How messages name the record."""
+        if self.family is not None:
+            return f"family {self.family} ({self.split} layouts, {self.record} records)"
         return f"built-in record {self.builtin}" if self.builtin else f"flow file {self.path}"
 
 

@@ -48,6 +48,7 @@ from uavflow.agents.rollout import OUTCOME_NAMES, summarize
 from uavflow.envs.config import EnvConfig
 from uavflow.envs.config3d import EnvConfig3D
 from uavflow.envs.factory import AnyFlow, make_env, open_any_flow
+from uavflow.envs.layouts import FamilyFlow, is_manifest
 from uavflow.errors import ConfigError, UavflowError
 from uavflow.flights.runner import evaluate_policy
 from uavflow.flow.identity import (
@@ -71,18 +72,29 @@ PACKAGES = ("uavflow", "torch", "numpy", "gymnasium", "pydantic", "numba", "xarr
 
 
 # -- configuration checks that must pass before a run directory exists ------------------------
-def flow_ref(path: str | Path) -> tuple[FlowRef, AnyFlow]:
+def flow_ref(path: str | Path, split: str = "train", record: str = "train"
+             ) -> tuple[FlowRef, AnyFlow]:
     """Open (and so validate) a flow file and reference it by its content: a built-in
-    record (a file of the current flow cache) by its name, any other file by absolute path."""
+    record (a file of the current flow cache) by its name, any other file by absolute path,
+    a family manifest by its path, ``split`` and ``record`` (its layouts' digests)."""
     path = Path(path).expanduser().resolve()
     if not path.is_file():
-        raise ConfigError(f"flow file {path} does not exist")
-    flow = open_any_flow(path)
+        what = "family manifest" if is_manifest(path) else "flow file"
+        raise ConfigError(f"{what} {path} does not exist")
+    flow = open_any_flow(path, split, record)
+    if isinstance(flow, FamilyFlow):
+        return family_ref(flow), flow
     parts = content_parts(path)
     name = builtin_of_path(path)
     if name is not None:
         return FlowRef(builtin=name, content=parts), flow
     return FlowRef(path=str(path), content=parts), flow
+
+
+def family_ref(flow: FamilyFlow) -> FlowRef:
+    """The reference a run freezes of one split of a family."""
+    return FlowRef(family=str(flow.path), split=flow.split, record=flow.record,
+                   family_key=flow.family_key, content=dict(flow.digests))
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:
@@ -95,7 +107,7 @@ def locate_flow(ref: FlowRef, generate: bool = True) -> Path | None:
     cache), None where there is none."""
     if ref.builtin is not None:
         return find_builtin(ref.builtin, generate=generate)
-    path = Path(str(ref.path))
+    path = Path(str(ref.family if ref.family is not None else ref.path))
     return path if path.is_file() else None
 
 
@@ -107,8 +119,12 @@ def checked_flow_path(ref: FlowRef, what: str = "the run's flow",
     if path is None:
         if ref.builtin is not None:
             raise ConfigError(f"{what} is missing: {missing_builtin(ref.builtin)}")
+        if ref.family is not None:
+            raise ConfigError(f"{what}'s family manifest {ref.family} is missing")
         raise ConfigError(f"{what} file {ref.path} is missing")
-    if ref.content is not None:
+    if ref.family is not None:
+        _check_family(ref, path, what, since)
+    elif ref.content is not None:
         now = content_parts(path)
         if now != ref.content:
             raise ConfigError(f"{what} ({ref.label}, {path}) changed since {since}: "
@@ -118,6 +134,38 @@ def checked_flow_path(ref: FlowRef, what: str = "the run's flow",
                           f"(sha256 mismatch; the run predates content digests, so its "
                           f"record cannot be told apart from a rebuilt one)")
     return path
+
+
+def _check_family(ref: FlowRef, path: Path, what: str, since: str) -> None:
+    """Refuse a manifest whose split ``ref`` names now holds other layouts or records, or
+    whose family is another (the records themselves are checked as they are opened)."""
+    from uavflow.flow.family import family_key, read_manifest
+
+    family, _ = read_manifest(path)
+    now = {lay.id: lay.digests[str(ref.record)] for lay in family.split(str(ref.split))}
+    if now != ref.content:
+        raise ConfigError(f"{what} ({ref.label}) changed since {since}: "
+                          f"{describe_changes(dict(ref.content or {}), now)}")
+    if family_key(family) != ref.family_key:
+        raise ConfigError(f"{what} ({ref.label}) changed since {since}: the family's other "
+                          f"layouts or records differ (family key {family_key(family)}, the "
+                          f"run's {ref.family_key})")
+
+
+def open_ref(ref: FlowRef, what: str = "the run's flow", since: str = "the run started"
+             ) -> AnyFlow:
+    """The flow ``ref`` names, opened after :func:`checked_flow_path` checked it."""
+    path = checked_flow_path(ref, what, since)
+    if ref.family is not None:
+        return FamilyFlow(path, str(ref.split), str(ref.record))
+    return open_any_flow(path)
+
+
+def family_test_flow(ref: FlowRef, split: str = "test", what: str = "the run's family"
+                     ) -> FamilyFlow:
+    """Another split (by default the test split, held-out records) of the family of a run's
+    family reference ``ref``, refused where the manifest now describes another family."""
+    return FamilyFlow(checked_flow_path(ref, what), split, "heldout")
 
 
 def default_flow_refs() -> tuple[Path, Path]:
@@ -422,7 +470,7 @@ class Trainer:
 
 
 def _open_checked(ref: FlowRef) -> AnyFlow:
-    return open_any_flow(checked_flow_path(ref))
+    return open_ref(ref)
 
 
 def _fmt(v: Any) -> str:

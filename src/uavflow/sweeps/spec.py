@@ -353,10 +353,16 @@ def resolve_flows(spec: SweepSpec) -> list[ResolvedFlow]:
 
 
 def open_flows(name: str, train_path: str | Path, eval_path: str | Path) -> ResolvedFlow:
-    """Open (validate) and hash a training record and its evaluation record."""
+    """Open (validate) and hash a training record and its evaluation record; a family
+    manifest trains on its train layouts and evaluates on its val layouts (as ``uavflow
+    train --flow`` does)."""
+    from uavflow.envs.layouts import is_manifest
     from uavflow.runs.trainer import flow_ref, same_file
 
     train, train_field = flow_ref(train_path)
+    if is_manifest(eval_path):
+        ev, eval_field = flow_ref(eval_path, "val", "heldout")
+        return ResolvedFlow(name, train, ev, train_field, eval_field)
     if same_file(eval_path, train_path):
         return ResolvedFlow(name, train, train, train_field, train_field)
     ev, eval_field = flow_ref(eval_path)
@@ -368,11 +374,11 @@ def open_planned(name: str, planned: dict[str, Any]) -> ResolvedFlow:
     or generated into, this node's cache), refused in one line naming what changed when a
     record's content is not the planned one."""
     from uavflow.runs import FlowRef
-    from uavflow.runs.trainer import checked_flow_path, open_any_flow
+    from uavflow.runs.trainer import open_ref
 
     train, ev = (FlowRef.model_validate(planned[k]) for k in ("train", "eval"))
     def checked(ref: FlowRef) -> Any:
-        return open_any_flow(checked_flow_path(ref, f"flow {name}", "the sweep was planned"))
+        return open_ref(ref, f"flow {name}", "the sweep was planned")
 
     train_field = checked(train)
     eval_field = train_field if ev == train else checked(ev)

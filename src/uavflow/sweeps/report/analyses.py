@@ -13,7 +13,7 @@ from uavflow.sweeps.report.tables import Cell
 
 def failure_analyses(cells: list[Cell]) -> list[tuple[Cell, dict[str, Any], dict[str, Any]]]:
     """Per cell with runs, its seeds' test trajectories pooled and their failure analysis
-    (:mod:`uavflow.evaluate.failures`); 2D urban runs only."""
+    (:mod:`uavflow.evaluate.failures`); 2D urban runs on one record only."""
     import numpy as np
 
     from uavflow.evaluate import load_trajectories
@@ -25,6 +25,8 @@ def failure_analyses(cells: list[Cell]) -> list[tuple[Cell, dict[str, Any], dict
         if not trajs or any(np.asarray(t["position"]).shape[-1] != 2 for t in trajs):
             continue
         first = json.loads((cell.rows[0]["run"] / "config.json").read_text())
+        if first["eval_flow"].get("family"):  # the analysis reads one layout's geometry
+            continue
         pooled_traj = pool_trajectories(trajs)
         out.append((cell, pooled_traj, failure_analysis(
             pooled_traj, _eval_flow(cell.rows[0]["run"]), first["eval_env"]["target_radius"])))

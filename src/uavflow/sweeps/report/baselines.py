@@ -17,14 +17,17 @@ def _env_key(run_dir: Path) -> tuple[str, str]:
     from uavflow.runs import FlowRef
 
     config = json.loads((run_dir / "config.json").read_text())
-    return (FlowRef.model_validate(config["eval_flow"]).key,
-            json.dumps(config["eval_env"], sort_keys=True))
+    ref = FlowRef.model_validate(config["eval_flow"])
+    # a run on a city family is tested on the family's test split (as _result_key names it)
+    key = f"family {ref.family_key} test" if ref.family is not None else ref.key
+    return key, json.dumps(config["eval_env"], sort_keys=True)
 
 
 def baseline_results(runs: list[Path], out_dir: Path, plan: EvalPlan,
                    progress: Progress | None = None) -> list[dict[str, Any]]:
     """Straight and planner on the test episodes of every distinct (eval record, eval env)
-    among ``runs`` (one group for a sweep on one flow), cached in ``out_dir``."""
+    among ``runs`` (one group for a sweep on one flow), cached in ``out_dir``; on a city
+    family's test layouts, straight only (the planner plans on one layout)."""
     from uavflow.evaluate import evaluate_baseline, load_result, write_result
 
     groups: dict[tuple[str, str], Path] = {}
@@ -34,7 +37,9 @@ def baseline_results(runs: list[Path], out_dir: Path, plan: EvalPlan,
     for key, first in groups.items():
         tag = "" if len(groups) == 1 else "-" + hashlib.sha256(
             "|".join(key).encode()).hexdigest()[:8]
-        for name in BASELINE_NAMES:
+        # the planner plans on one record's flow; a family's test flies several
+        names = BASELINE_NAMES if not key[0].startswith("family ") else ("straight",)
+        for name in names:
             path = out_dir / f"{name}-n{plan.episodes}-s{plan.seed}{tag}.json"
             doc = load_result(path) if path.is_file() else None
             if doc is None or not _same_episodes(doc, key, plan):

@@ -150,6 +150,8 @@ def _result_key(doc: dict[str, Any]) -> str | None:
     from uavflow.flow.identity import record_key
 
     flow = doc.get("flow", {})
+    if flow.get("family"):  # one split of a family: by the family and the split
+        return f"family {flow['family_key']} {flow['split']}"
     return record_key(flow.get("digest"), flow.get("sha256"))
 
 
