@@ -28,6 +28,7 @@ nav:
   - Environments: environments.md
   - Training and presets: training.md
   - Evaluation and plots: evaluation.md
+  - Unseen cities: cities.md
   - The optimal reference: reference.md
   - Sweeps and tuning on Ray: sweeps.md
   - Benchmarks: benchmarks.md
@@ -40,6 +41,7 @@ nav:
       - "C: memory ablation": results/memory_ablation/report.md
       - "D: PPO+LSTM's late decline": results/lstm_decline/report.md
       - "Our task: the paper's table": results/paper_table/report.md
+      - "Unseen cities: the plan": results/unseen_cities_plan.md
       - 3D navigation: results/urban3d/report.md
       - The 3D flow's slice in 2D: results/slice3d/report.md
       - The main job over seeds: results/main_job.md

@@ -730,6 +730,23 @@ def test_the_example_specs_are_valid(flow):
     assert len(slice3d) == len(urban3d) == 6
     assert all("env_kind" not in t.run_spec for t in slice3d)
     assert all(t.run_spec["env_kind"] == "urban3d" for t in urban3d)
+    # Issue 31: the family-trained agents as paper_table's on one layout, but for the flow
+    cities = load_spec(root / "unseen_cities.yaml")
+    assert [(f.name, f.train) for f in cities.flows] == [("cities",
+                                                         "families/unseen/family.json")]
+    city_trials = expand_trials(cities, ["cities"])
+    assert sorted((t.algo, t.seed) for t in city_trials) == sorted(
+        (a, s) for a in ("ppo-lstm", "ppo") for s in range(3))
+    assert all(t.run_spec["training"]["total_steps"] == 8_000_000 and "env" not in t.run_spec
+               for t in city_trials)
+    assert {t.algo: t.run_spec for t in city_trials if t.seed == 0} == {
+        t.algo: t.run_spec for t in trials if t.seed == 0 and t.algo != "td3"}
+    from uavflow.flow.family import read_spec, sample_layouts
+
+    family = sample_layouts(read_spec(root.parent / "urban_family_unseen.yaml"))
+    splits = [lay.split for lay in family]
+    assert (splits.count("train"), splits.count("val"), splits.count("test")) == (24, 4, 9)
+    assert family[-1].id == "paper"
     from uavflow.sweeps.tune import corners, load_tune_spec
 
     search = load_tune_spec(root / "tune_ppo.yaml")
