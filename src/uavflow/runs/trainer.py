@@ -122,34 +122,33 @@ def checked_flow_path(ref: FlowRef, what: str = "the run's flow",
         if ref.family is not None:
             raise ConfigError(f"{what}'s family manifest {ref.family} is missing")
         raise ConfigError(f"{what} file {ref.path} is missing")
-    if ref.family is not None:
-        _check_family(ref, path, what, since)
-    elif ref.content is not None:
-        now = content_parts(path)
-        if now != ref.content:
-            raise ConfigError(f"{what} ({ref.label}, {path}) changed since {since}: "
-                              f"{describe_changes(ref.content, now)}")
-    elif sha256_file(path) != ref.sha256:
-        raise ConfigError(f"{what} ({ref.label}, {path}) changed since {since} "
-                          f"(sha256 mismatch; the run predates content digests, so its "
-                          f"record cannot be told apart from a rebuilt one)")
+    if ref.content is None:
+        if sha256_file(path) != ref.sha256:
+            raise ConfigError(f"{what} ({ref.label}, {path}) changed since {since} "
+                              f"(sha256 mismatch; the run predates content digests, so its "
+                              f"record cannot be told apart from a rebuilt one)")
+        return path
+    now = (_family_parts(ref, path, what, since) if ref.family is not None
+           else content_parts(path))
+    if now != ref.content:
+        raise ConfigError(f"{what} ({ref.label}, {path}) changed since {since}: "
+                          f"{describe_changes(ref.content, now)}")
     return path
 
 
-def _check_family(ref: FlowRef, path: Path, what: str, since: str) -> None:
-    """Refuse a manifest whose split ``ref`` names now holds other layouts or records, or
-    whose family is another (the records themselves are checked as they are opened)."""
+def _family_parts(ref: FlowRef, path: Path, what: str, since: str) -> dict[str, str]:
+    """The record digests of the cities of ``ref``'s split in the manifest at ``path`` (its
+    content, as a run froze it), refused where that split is as frozen but the family's
+    other splits are not (the records themselves are checked as they are opened)."""
     from uavflow.flow.family import family_key, read_manifest
 
     family, _ = read_manifest(path)
     now = {lay.id: lay.digests[str(ref.record)] for lay in family.split(str(ref.split))}
-    if now != ref.content:
-        raise ConfigError(f"{what} ({ref.label}) changed since {since}: "
-                          f"{describe_changes(dict(ref.content or {}), now)}")
-    if family_key(family) != ref.family_key:
+    if now == ref.content and family_key(family) != ref.family_key:
         raise ConfigError(f"{what} ({ref.label}) changed since {since}: the family's other "
                           f"layouts or records differ (family key {family_key(family)}, the "
                           f"run's {ref.family_key})")
+    return now
 
 
 def open_ref(ref: FlowRef, what: str = "the run's flow", since: str = "the run started"
