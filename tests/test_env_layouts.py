@@ -10,6 +10,7 @@ import pytest
 from matplotlib.colors import to_rgb
 
 from tests.env_golden import PRESETS, rollout
+from tests.lockstep import habit_actions, lockstep
 from uavflow.envs import TERMS, EnvConfig, UrbanFlowEnv, UrbanFlowVectorEnv
 from uavflow.envs import kernel as K
 from uavflow.envs.layouts import EnvLayout
@@ -31,8 +32,6 @@ LAYOUTS = [EnvLayout(A, name="paper"), EnvLayout(B, name="tall"),
            EnvLayout(C, start_area=C_START, target_area=C_TARGET, name="far")]
 
 
-def _actions(rng: np.random.Generator, base: np.ndarray, high: np.ndarray) -> np.ndarray:
-    return ((base + 0.3 * rng.uniform(-1, 1, base.shape)) * high).astype(np.float32)
 
 
 def _rollout(venv: UrbanFlowVectorEnv, steps: int, seed: int = 3):
@@ -43,7 +42,7 @@ def _rollout(venv: UrbanFlowVectorEnv, steps: int, seed: int = 3):
     obs, info = venv.reset(seed=seed)
     out = [obs]
     for _ in range(steps):
-        obs, rew, term, trunc, info = venv.step(_actions(rng, base, high))
+        obs, rew, term, trunc, info = venv.step(habit_actions(rng, base, high))
         out += [obs, rew, term, trunc, *(info["reward_terms"][k] for k in TERMS)]
     return out
 
@@ -81,34 +80,16 @@ def test_vector_sub_env_is_the_single_env_across_autoresets(preset):
     venv = UrbanFlowVectorEnv(n, LAYOUTS, cfg)
     singles = [UrbanFlowEnv(LAYOUTS, cfg) for _ in range(n)]
     assert venv.layout_names == singles[0].layout_names == ("paper", "tall", "far")
-    obs, vinfo = venv.reset(seed=seed)
-    for i, env in enumerate(singles):
-        o, info = env.reset(seed=seed + i)
-        np.testing.assert_array_equal(obs[i], o)
-        assert vinfo["layout"][i] == info["layout"]
-    rng = np.random.default_rng(1)
-    high = venv.single_action_space.high
-    base = rng.uniform([-0.1, -0.5], [0.5, 0.5], (n, 2))
-    pending = np.zeros(n, dtype=bool)
     flown = set()
-    for _ in range(steps):
-        act = _actions(rng, base, high)
-        obs, rew, term, trunc, info = venv.step(act)
-        for i, env in enumerate(singles):
-            if pending[i]:
-                o, sinfo = env.reset()
-                r, te, tr = 0.0, False, False
-                pending[i] = False
-                assert info["_layout"][i] and info["layout"][i] == sinfo["layout"]
-                flown.add(sinfo["layout"])
-            else:
-                o, r, te, tr, sinfo = env.step(act[i])
-            np.testing.assert_array_equal(obs[i], o)
-            assert rew[i] == r and term[i] == te and trunc[i] == tr
-            if te or tr:
-                pending[i] = True
-                assert info["_layout"][i] and info["layout"][i] == sinfo["layout"]
-                assert info["layout"][i] == env.core.ist[0, K.I_LAYOUT]
+    for kind, i, info, sinfo, ended in lockstep(venv, singles, seed, steps, rng_seed=1):
+        if kind == "reset":
+            assert info["layout"][i] == sinfo["layout"]
+        elif kind == "autoreset":
+            assert info["_layout"][i] and info["layout"][i] == sinfo["layout"]
+            flown.add(sinfo["layout"])
+        if ended:
+            assert info["_layout"][i] and info["layout"][i] == sinfo["layout"]
+            assert info["layout"][i] == singles[i].core.ist[0, K.I_LAYOUT]
     assert flown == {0, 1, 2}
 
 

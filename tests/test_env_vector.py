@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
 
+from tests.lockstep import lockstep
 from uavflow.envs import OUTCOMES, TERMS, EnvConfig, UrbanFlowEnv, UrbanFlowVectorEnv
 from uavflow.envs.testing import paper_geometry_flow
 from uavflow.envs.vector import OUTCOME_CODES
@@ -15,9 +16,6 @@ FLOW = paper_geometry_flow("waves")
 SLOW = paper_geometry_flow("waves", u0=0.2, amplitude=0.3)  # slow enough for timeouts
 
 
-def _actions(rng: np.random.Generator, base: np.ndarray, high: np.ndarray) -> np.ndarray:
-    # Per-env habits plus noise, so that every outcome occurs within a few hundred steps.
-    return ((base + 0.3 * rng.uniform(-1, 1, base.shape)) * high).astype(np.float32)
 
 
 @pytest.mark.parametrize("preset,motion", [("paper", False), ("default", False),
@@ -29,42 +27,25 @@ def test_batched_matches_single_envs_step_for_step(preset, motion):
                            sensors={"motion": motion})
     venv = UrbanFlowVectorEnv(n, SLOW, cfg)
     singles = [UrbanFlowEnv(SLOW, cfg) for _ in range(n)]
-    obs, vinfo = venv.reset(seed=seed)
-    for i, env in enumerate(singles):
-        o, info = env.reset(seed=seed + i)
-        np.testing.assert_array_equal(obs[i], o)
-        assert vinfo["start_frame"][i] == info["start_frame"]
-    rng = np.random.default_rng(0)
-    pending = np.zeros(n, dtype=bool)  # single env i must be reset (NEXT_STEP)
     seen = set()
-    high = venv.single_action_space.high
-    base = rng.uniform([-0.1, -0.5], [0.5, 0.5], (n, 2))
-    for _ in range(steps):
-        act = _actions(rng, base, high)
-        obs, rew, term, trunc, info = venv.step(act)
-        for i, env in enumerate(singles):
-            if pending[i]:
-                o, sinfo = env.reset()
-                r, te, tr = 0.0, False, False
-                pending[i] = False
-                assert info["_start_frame"][i] and info["start_frame"][i] == sinfo["start_frame"]
-                assert not info["_reward_terms"][i]
-            else:
-                o, r, te, tr, sinfo = env.step(act[i])
-                for k in TERMS:
-                    assert info["reward_terms"][k][i] == sinfo["reward_terms"][k]
-            np.testing.assert_array_equal(obs[i], o)
-            assert rew[i] == r and term[i] == te and trunc[i] == tr
-            ended = te or tr
-            assert bool(info.get("_outcome", np.zeros(n, bool))[i]) == ended
-            if ended:
-                pending[i] = True
-                name = OUTCOME_CODES[int(info["outcome"][i])]
-                assert name == sinfo["outcome"]
-                seen.add(name)
-                for k in ("episode_return", "episode_length", "energy", "path_length",
-                          "flight_time"):
-                    assert info[f"_{k}"][i] and info[k][i] == sinfo[k]
+    for kind, i, info, sinfo, ended in lockstep(venv, singles, seed, steps, rng_seed=0):
+        if kind == "reset":
+            assert info["start_frame"][i] == sinfo["start_frame"]
+            continue
+        if kind == "autoreset":
+            assert info["_start_frame"][i] and info["start_frame"][i] == sinfo["start_frame"]
+            assert not info["_reward_terms"][i]
+        else:
+            for k in TERMS:
+                assert info["reward_terms"][k][i] == sinfo["reward_terms"][k]
+        assert bool(info.get("_outcome", np.zeros(n, bool))[i]) == ended
+        if ended:
+            name = OUTCOME_CODES[int(info["outcome"][i])]
+            assert name == sinfo["outcome"]
+            seen.add(name)
+            for k in ("episode_return", "episode_length", "energy", "path_length",
+                      "flight_time"):
+                assert info[f"_{k}"][i] and info[k][i] == sinfo[k]
     assert seen == {"success", "crash", "out_of_bounds", "timeout"}, seen
 
 
