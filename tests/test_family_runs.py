@@ -272,7 +272,7 @@ def test_a_family_reference_names_its_split(family):
                 family_key="k", content={"L000": "0" * 16})
 
 
-def test_a_sweep_plans_and_opens_a_family(family, tmp_path):
+def test_a_sweep_plans_and_opens_a_family(family, tmp_path, monkeypatch, capsys):
     """A sweep spec's flow may be a manifest: every trial trains on the train layouts and
     evaluates on the validation ones, and a worker reopens them as planned."""
     from uavflow.runs.trainer import Trainer
@@ -300,3 +300,19 @@ def test_a_sweep_plans_and_opens_a_family(family, tmp_path):
     plan.sweep_dir.mkdir(parents=True)
     _create(plan.sweep_dir / trial.id, prepared, ["test"])
     assert Trainer(plan.sweep_dir / trial.id, prepared).run().status == "finished"
+    # its report: the selected checkpoint tested on the test cities, beside the straight
+    # baseline on the same episodes (the planner plans on one record: left out)
+    from uavflow.sweeps.spec import SWEEP_FILE
+
+    (plan.sweep_dir / SWEEP_FILE).write_text(json.dumps(plan.document()))
+    out = tmp_path / "report"
+    code, stdout, err = run_cli(monkeypatch, capsys, "sweep", "report", plan.sweep_dir, "--out",
+                                out, "-n", 40, "--select-episodes", 10, "--no-figure", "--json")
+    assert code == 0, err
+    report = json.loads((out / "report.json").read_text())
+    (row,) = [r for c in report["cells"] if c.get("algo") == "ppo" for r in c["runs"]]
+    assert row["checkpoint"] == "selected"
+    test = json.loads((Path(row["run"]) / "eval" / "test-selected-n40-s0.json").read_text())
+    assert test["flow"]["split"] == "test" and sorted(test["summary"]["by_layout"]) == [
+        "L002", "paper"]
+    assert [b["name"] for b in report["baselines"]] == ["straight"]
