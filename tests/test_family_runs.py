@@ -93,6 +93,18 @@ def test_a_run_freezes_train_and_validation_layouts(family, family_run):
     assert config["env"]["flow_speed"] == pytest.approx(FamilyFlow(family).v_ref)
 
 
+def test_a_family_run_resumes_bit_for_bit(family, family_run, tmp_path):
+    """Stopped after one iteration and resumed to two, the run's metrics are the
+    uninterrupted run's (the family's splits reopened from the frozen config)."""
+    r = uavflow("train", "--algo", "ppo", "--flow", family, "--steps", 320, *TINY,
+                "--runs-dir", tmp_path)
+    assert r.returncode == 0, r.stderr
+    run = Path(r.stdout.strip())
+    r = uavflow("train", "--resume", run, "--steps", 640)
+    assert r.returncode == 0, r.stderr
+    assert (run / "metrics.csv").read_text() == (family_run / "metrics.csv").read_text()
+
+
 def test_selection_validates_on_the_validation_layouts(family_run, monkeypatch):
     import uavflow.evaluate.selection as selection
 
