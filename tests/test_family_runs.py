@@ -328,3 +328,6 @@ def test_a_sweep_plans_and_opens_a_family(family, tmp_path, monkeypatch, capsys)
     assert test["flow"]["split"] == "test" and sorted(test["summary"]["by_layout"]) == [
         "L002", "paper"]
     assert [b["name"] for b in report["baselines"]] == ["straight"]
+    code, _, err = run_cli(monkeypatch, capsys, "eval", plan.sweep_dir / trial.id, "-c", "last",
+                           "-n", 4, "--reference")
+    one_line_error((code, "", err), "flew the test cities of family", "one record")

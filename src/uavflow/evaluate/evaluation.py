@@ -110,14 +110,14 @@ def _flow_for_run(run: RunInfo, flow: str | os.PathLike[str] | None,
     from uavflow.runs.trainer import family_test_flow, locate_flow, open_ref
 
     cfg = run.config
+    if flow is None and split is not None and cfg.eval_flow.family is None:
+        raise UavflowError(f"run {run.run_id} was not trained on a city family, so it has no "
+                           f"{split} split; pass a family with --flow")
     if flow is None:  # the run's evaluation record: the held-out one for built-in runs
         try:
             if cfg.eval_flow.family is not None:
                 return family_test_flow(cfg.eval_flow, split or "test",
                                         "the run's evaluation family")
-            if split is not None:
-                raise UavflowError(f"run {run.run_id} was not trained on a city family, so "
-                                   f"it has no {split} split; pass a family with --flow")
             return open_ref(cfg.eval_flow, "the run's evaluation flow")
         except UavflowError as exc:
             raise UavflowError(f"{exc}; pass --flow") from None
@@ -142,6 +142,10 @@ def result_flow_path(flow: dict[str, Any]) -> Path:
     current cache; refused in one line when the record there is not the one flown."""
     from uavflow.flow.identity import builtin_name, file_key, find_builtin, record_key
 
+    if flow.get("family"):
+        raise UavflowError(f"this result flew the {flow['split']} cities of family "
+                           f"{flow['family']}, not one record (the optimal reference and its "
+                           "figures plan on one record's flow)")
     path = Path(flow["path"]) if flow.get("path") else None
     name = flow.get("builtin") or (builtin_name(path) if path is not None else None)
     want = record_key(flow.get("digest"), flow.get("sha256"))
