@@ -70,11 +70,17 @@ def _cells(name: str) -> list[dict]:
     return doc["cells"] if doc else []
 
 
+#: An experiment re-run on today's built-in flow (v2): its report directory -> the name its
+#: sweep specs start with (``examples/sweeps/<experiment>_*.yaml``, the same as on v1).
+RERUNS = {"paper_task_tuned_v2": "paper_task_tuned"}
+
+
 def _missing_parts(name: str) -> list[str]:
     """The experiment's sweep specs (``examples/sweeps/<name>_*.yaml``) not in its report."""
     doc = _report(name)
     reported = set(doc["sweeps"]) if doc else set()
-    specs = sorted((RESULTS.parents[1] / "examples" / "sweeps").glob(f"{name}_*.yaml"))
+    prefix = RERUNS.get(name, name)
+    specs = sorted((RESULTS.parents[1] / "examples" / "sweeps").glob(f"{prefix}_*.yaml"))
     return [p.stem for p in specs if p.stem not in reported]
 
 
@@ -131,7 +137,31 @@ episode noise only; the plan and its decision rules, written before the runs:
                  f"{100 * best['success']['rate']:.1f} % ({len(best['seeds'])} x "
                  f"{_steps(best)}), {'at or above' if reached else 'below'} the paper's "
                  f"{paper_sr} %. ")
-    return text + "Where the failures are is in each report's failure analysis.\n\n"
+    text += "Where the failures are is in each report's failure analysis.\n\n"
+    return text + paper_task_v2()
+
+
+#: Experiment B re-run on today's flow (v2), and the same sweeps on v1 (the table above).
+B_V2, B_V1 = "paper_task_tuned_v2", "paper_task_tuned"
+
+
+def paper_task_v2() -> str:
+    """Experiment B's sweeps re-run on today's built-in flow (v2), beside v1's."""
+    text = ("### Experiment B on today's flow (v2)\n\n"
+            "The same sweep specs and seeds as B above, trained and tested on today's built-in "
+            "records (v2, the grid-scale checkerboard removed: `flow_quality.md`) instead of "
+            "v1's, so the test flies v2's held-out record: other episodes as well as another "
+            "flow.\n\n")
+    doc, old = _report(B_V2), _report(B_V1)
+    if doc is None:
+        return text + _not_yet(B_V2) + "Not run yet.\n\n"
+    cells = sorted(doc["cells"], key=lambda c: ORDER[c["algo"]])
+    text += (HEADER + "\n" + "\n".join(_row(c, f"B on v2: `{B_V2}/report.md`") for c in cells)
+             + f"\n\n{_made(doc, B_V2)}.\n\n" + _not_yet(B_V2))
+    if old is not None:
+        text += (f"Today's flow minus v1, mean per-seed test SR (Welch 95 % over seeds): "
+                 f"{_flows_moved(doc, old)}.\n\n")
+    return text
 
 
 #: Our task's experiment on today's built-in flow (v2), and the same sweep on v1 before it.
@@ -151,9 +181,10 @@ DIRTY = {OURS: f"`+dirty`: {FAMILIES_DIRTY}"}
 
 def _made(doc: dict, name: str) -> str:
     note = f" ({DIRTY[name]})" if doc["commit"].endswith("+dirty") and name in DIRTY else ""
+    runs = " and ".join(f"`{name}/{s}/runs/`" for s in doc["sweeps"])
     return (f"report: `{name}/report.md`, made {doc['created'][:16].replace('T', ' ')} UTC on "
             f"the code of commit `{doc['commit']}`{note}; every trial's small files and "
-            f"policy-only selected checkpoint in `{name}/paper_table/runs/`")
+            f"policy-only selected checkpoint in {runs}")
 
 
 def _flows_moved(new: dict, old: dict) -> str:
@@ -217,10 +248,27 @@ def our_task() -> str:
                    "\n```\n")
 
 
-#: The three tasks of the headline: (env preset, label, experiment report directory).
-TASKS = (("paper", "the paper's text", "paper_task_tuned"),
-         ("head_vel", "the authors' code", "head_vel_tuned"),
-         ("default", "ours", OURS))
+#: The three tasks of the headline: (env preset, label, its experiment's report directories,
+#: today's flow first, then the same experiment on v1).
+RUNS_OF = (("paper", "the paper's text", (B_V2, B_V1)),
+           ("head_vel", "the authors' code", ("head_vel_tuned",)),
+           ("default", "ours", (OURS, OURS_V1)))
+
+
+def _complete(name: str) -> bool:
+    doc = _report(name)
+    return doc is not None and {c["algo"] for c in doc["cells"]} >= set(ORDER)
+
+
+def tasks() -> list[tuple[str, str, str]]:
+    """Per task, the report that rules 1-2 read: its newest flow's, once all three agents are
+    measured on it, else the newest that has them all (else the newest there is)."""
+    out = []
+    for preset, label, names in RUNS_OF:
+        chosen = next((n for n in names if _complete(n)),
+                      next((n for n in names if _report(n) is not None), names[0]))
+        out.append((preset, label, chosen))
+    return out
 #: The built-in records' cache keys by generator version (a kept run's config names its key).
 FLOWS = {"urban_1881fbcb854c": "v1", "urban_5aa473b319f8": "v2"}
 CLOSE = 0.05  # head_vel_plan.md rule 1: within 5 points of the paper
@@ -300,8 +348,20 @@ def headline() -> str:
                  f"{PAPER[a]['success']} / {PAPER[a]['crash']}" for a in ORDER)
              + " | | the paper |"]
     best: list[tuple[float, str]] = []
-    rows = [*TASKS, ("default", "ours, the same sweep on flow v1", OURS_V1)]
-    for preset, label, name in rows:
+    counted = tasks()
+    rows = []
+    for (preset, label, names), (_, _, chosen) in zip(RUNS_OF, counted, strict=True):
+        rows.append((preset, label, chosen, ""))
+        for name in names:
+            if name != chosen and _report(name) is not None:
+                newer = names.index(name) < names.index(chosen)
+                plural = "s" * (len(_report(name)["sweeps"]) > 1)
+                rows.append((preset, f"{label}, the same sweep{plural} on flow "
+                             f"{_flow_version(name)}", name,
+                             "in progress on today's flow, not read until its three agents are "
+                             "measured; " if newer else
+                             "superseded by the row above (today's flow); "))
+    for preset, label, name, role in rows:
         doc = _report(name)
         if doc is None:
             lines.append(f"| {label} (`{preset}`) | | not yet measured | not yet measured | "
@@ -312,8 +372,8 @@ def headline() -> str:
                f" ({len(cells[a]['seeds'])} x {_steps(cells[a])})") if a in cells
               else "not yet measured" for a in ORDER]
         reading, miss = rule1(doc)
-        if name == OURS_V1:
-            reading = "superseded by the row above (today's flow); " + reading
+        if role:
+            reading = role + reading
         elif miss is not None:
             best.append((miss, preset))
         lines.append(f"| {label} (`{preset}`) | built-in {_flow_version(name)} | "
@@ -329,9 +389,9 @@ def headline() -> str:
             "flew (v1 had the grid-scale checkerboard, `flow_quality.md`): rows on different "
             "versions are different flows as well as different tasks.\n\n"
             + "\n".join(lines) + "\n\n")
-    if len(best) == len(TASKS):
+    if len(best) == len(counted):
         miss, preset = min(best)
-        versions = {_flow_version(name) for _, _, name in TASKS}
+        versions = {_flow_version(name) for _, _, name in counted}
         text += (f"Rule 2: `{preset}` reproduces the table best, missing by "
                  f"{100 * miss:.1f} points on average"
                  + (f" (the tasks' rows are on flows {' and '.join(sorted(versions))}: a "
@@ -340,7 +400,7 @@ def headline() -> str:
         text += rule5(preset, _fingerprint()) + "\n\n"
     else:
         text += ("Rule 2 waits for all three tasks with all three agents: "
-                 + ", ".join(f"`{p}`" for p, _, _ in TASKS if p not in {q for _, q in best})
+                 + ", ".join(f"`{p}`" for p, _, _ in counted if p not in {q for _, q in best})
                  + " incomplete.\n\n")
     return text
 

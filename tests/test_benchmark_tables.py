@@ -116,10 +116,38 @@ def test_readme_states_the_rule2_mean_misses_of_paper_table():
                      readme)
     assert said, "README lacks the mean misses"
     misses = {}
-    for preset, _, name in paper_table.TASKS:
+    for preset, _, name in paper_table.tasks():
         _, miss = paper_table.rule1(paper_table._report(name))
         misses[preset] = f"{100 * miss:.1f}"
     assert said.groups() == (misses["default"], misses["head_vel"], misses["paper"])
     best = min(misses, key=lambda k: float(misses[k]))
     word = re.search(r"\*\*(\w+)\*\*", paper_table.rule5(best, paper_table._fingerprint()))
     assert f"measured `head_vel` stays {word.group(1)}" in readme
+
+
+def test_rules_read_a_tasks_v2_rerun_only_once_its_three_agents_are_measured(monkeypatch):
+    """A task re-run on today's flow replaces its v1 report in rules 1-2 only when PPO+LSTM,
+    PPO and TD3 are all on v2; until then the v2 row is shown and labelled in progress."""
+    paper_table = _load("paper_table")
+
+    def doc(*algos: str) -> dict:
+        cells = [{"algo": a, "label": a, "seeds": [0], "runs": [{"steps": 1}],
+                  "success": {"rate": 0.9, "low": 0.8, "high": 0.95},
+                  "crash": {"rate": 0.0, "low": 0.0, "high": 0.01},
+                  "per_seed": {"success": [0.9]}} for a in algos]
+        return {"cells": cells, "comparisons": [], "sweeps": ["a", "b"]}
+
+    full = doc("ppo-lstm", "ppo", "td3")
+    reports = {paper_table.B_V1: full, paper_table.B_V2: doc("ppo-lstm"),
+               "head_vel_tuned": full, paper_table.OURS: full}
+    monkeypatch.setattr(paper_table, "_report", reports.get)
+    chosen = dict((p, n) for p, _, n in paper_table.tasks())
+    assert chosen == {"paper": paper_table.B_V1, "head_vel": "head_vel_tuned",
+                      "default": paper_table.OURS}
+    text = paper_table.headline()
+    row = next(line for line in text.splitlines() if "the same sweeps on flow" in line)
+    assert "in progress on today's flow" in row and "not decidable yet (PPO, TD3" in row
+    assert "Rule 2: " in text
+    reports[paper_table.B_V2] = full
+    assert dict((p, n) for p, _, n in paper_table.tasks())["paper"] == paper_table.B_V2
+    assert "superseded by the row above" in paper_table.headline()
