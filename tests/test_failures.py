@@ -14,7 +14,7 @@ from uavflow.evaluate.failures import (
     nearest_building,
     pool_trajectories,
 )
-from uavflow.sweeps.report import late_drop
+from uavflow.sweeps.report import first_reach, late_drop
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +85,23 @@ def test_late_drop_is_best_minus_last_moving_average():
     assert late_drop(rising) == pytest.approx(0.0)
     peak = [0.5] * 5 + [0.9] * 5 + [0.4] * 5
     assert late_drop(peak) == pytest.approx(0.9 - 0.4)
+
+
+def test_first_reach_is_the_first_evaluation_at_or_above_the_level():
+    from uavflow.sweeps.report.tables import reach_text
+
+    curve = [(100, 0.5), (200, 0.95), (300, 0.85), (400, 0.9)]
+    assert first_reach(curve) == 200
+    assert first_reach(curve, 0.99) is None
+    assert first_reach([(5, 0.9)]) == 5  # the level itself counts
+    # the plan's baseline (paper_task_tuned, 5 seeds): median 13.3M, range 6.8-15.8M
+    assert reach_text([15_769_600, 6_835_200, 13_491_200, 13_260_800, 12_697_600]) == \
+        "13.3M (6.8M-15.8M)"
+    # a seed that never got there ranks beyond all others and is listed
+    assert reach_text([4_000_000, None, 2_000_000]) == "4.0M (2.0M-4.0M; 1 not reached)"
+    assert reach_text([None, None, 1_000_000]) == "not reached (1.0M; 2 not reached)"
+    assert reach_text([None]) == "not reached"
+    assert reach_text([1_000_000, 3_000_000]) == "2.0M (1.0M-3.0M)"
 
 
 def test_failure_figure(flow, tmp_path):

@@ -606,6 +606,10 @@ def test_report_over_several_sweeps_pools_a_split_sweep(tiny_sweep, tmp_path):
         col = metrics[0].split(",").index("eval_success_rate")
         evals = [r.split(",")[col] for r in metrics[1:] if r.split(",")[col]]
         assert (run["late_drop"] is None) == (len(evals) < 5)  # a 5-evaluation average
+        steps = metrics[0].split(",").index("env_steps")
+        reached = [int(r.split(",")[steps]) for r in metrics[1:]
+                   if r.split(",")[col] and float(r.split(",")[col]) >= 0.9]
+        assert run["reach_steps"] == (reached[0] if reached else None)
     (fail, fail_other) = doc["failures"]
     assert fail["episodes"] == 80
     assert fail["failures"] == 80 - split["success"]["k"]

@@ -19,10 +19,12 @@ from uavflow.sweeps.report.runs import (
     ALGOS,
     DROP_WINDOW,
     LABELS,
+    REACH,
     SELECT_CANDIDATES,
     SELECT_EPISODES,
     TEST_EPISODES,
     EvalPlan,
+    first_reach,
     late_drop,
     run_row,
     trained,
@@ -44,8 +46,9 @@ from uavflow.sweeps.report.tables import (
 )
 
 __all__ = [
-    "ALGOS", "DROP_WINDOW", "LABELS", "SELECT_CANDIDATES", "SELECT_EPISODES",
+    "ALGOS", "DROP_WINDOW", "LABELS", "REACH", "SELECT_CANDIDATES", "SELECT_EPISODES",
     "TEST_EPISODES", "Cell", "EvalPlan", "SweepReport", "cells_json", "comparisons",
-    "comparisons_table", "find_sweep", "git_commit", "late_drop", "main_table", "markdown",
-    "pct", "pooled", "reading", "run_path", "run_row", "runs_table", "sweep_report", "trained",
+    "comparisons_table", "find_sweep", "first_reach", "git_commit", "late_drop", "main_table",
+    "markdown", "pct", "pooled", "reading", "run_path", "run_row", "runs_table", "sweep_report",
+    "trained",
 ]

@@ -98,12 +98,23 @@ def late_drop(eval_success: list[float], window: int = DROP_WINDOW) -> float | N
     return max(means) - means[-1]
 
 
-def _eval_success(run_dir: Path) -> list[float]:
+#: The training-time SR whose first crossing measures sample efficiency (issue 28, rule 4).
+REACH = 0.9
+
+
+def first_reach(curve: list[tuple[int, float]], level: float = REACH) -> int | None:
+    """The env steps of the first training-time evaluation whose SR is at least ``level``
+    (None when none is)."""
+    return next((steps for steps, sr in curve if sr >= level), None)
+
+
+def _eval_curve(run_dir: Path) -> list[tuple[int, float]]:
+    """(env steps, training-time evaluation SR) of each evaluation in ``metrics.csv``."""
     import csv
 
     with open(run_dir / "metrics.csv", newline="") as fh:
-        return [float(r["eval_success_rate"]) for r in csv.DictReader(fh)
-                if r.get("eval_success_rate")]
+        return [(int(r["env_steps"]), float(r["eval_success_rate"]))
+                for r in csv.DictReader(fh) if r.get("eval_success_rate")]
 
 
 def _validation(run_dir: Path) -> float | None:
@@ -133,8 +144,10 @@ def run_row(run_dir: Path, plan: EvalPlan, progress: Progress | None = None) -> 
         tests["selected"]["chosen"] = json.loads(
             (run_dir / "checkpoints" / "selected.json").read_text())["selected"]
     head = tests.get("selected", tests["best"])
+    curve = _eval_curve(run_dir)
     return {"validation": _validation(run_dir) if "selected" in tests else None,
-            "late_drop": late_drop(_eval_success(run_dir)), "test_path": head["path"],
+            "late_drop": late_drop([sr for _, sr in curve]), "reach": first_reach(curve),
+            "test_path": head["path"],
             "run": run_dir, "algo": config["algo"], "seed": config["seed"], "steps": steps,
             "total_steps": config["training"]["total_steps"], "partial": partial,
             "train_s": sum(float(r["seconds"]) for r in timing),

@@ -11,7 +11,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from uavflow.sweeps.report.runs import ALGOS, DROP_WINDOW, EvalPlan
+from uavflow.sweeps.report.runs import ALGOS, DROP_WINDOW, REACH, EvalPlan
 
 
 def pct(r: dict[str, Any]) -> str:
@@ -202,18 +202,39 @@ def _mean_and_seeds(values: list[float | None]) -> str:
             + " / ".join("-" if v is None else f"{100 * v:.1f}" for v in values) + ")")
 
 
+def _steps(n: int) -> str:
+    return f"{n / 1e6:.1f}M" if n >= 1e6 else f"{n / 1e3:.0f}k"
+
+
+def reach_text(values: list[int | None]) -> str:
+    """Env steps to the first training-time SR >= REACH: the median over seeds (a seed that
+    never got there counts as beyond every other), the range, and the seeds not reached."""
+    got = sorted(v for v in values if v is not None)
+    if not got:
+        return "not reached"
+    missed = len(values) - len(got)
+    ranked = got + [None] * missed
+    mid = ranked[(len(ranked) - 1) // 2], ranked[len(ranked) // 2]
+    median = ("not reached" if None in mid
+              else _steps(mid[0]) if mid[0] == mid[1] else _steps((mid[0] + mid[1]) // 2))
+    span = f"{_steps(got[0])}-{_steps(got[-1])}" if len(got) > 1 else _steps(got[0])
+    return f"{median} ({span}" + (f"; {missed} not reached)" if missed else ")")
+
+
 def stability_table(cells: list[Cell]) -> list[str]:
-    """Per cell: the selected checkpoint's validation SR and the late-training drop, mean and
-    per seed."""
+    """Per cell: the selected checkpoint's validation SR, the late-training drop, mean and
+    per seed, and the env steps until the training-time SR first reaches REACH."""
     lines = ["| agent | seeds | validation SR % of the selected checkpoint, mean (per seed) "
              f"| late drop, points: best minus last {DROP_WINDOW}-evaluation moving average of "
-             "the training-time SR, mean (per seed) |", "|---|---:|---|---|"]
+             "the training-time SR, mean (per seed) | env steps to the first training-time "
+             f"SR >= {100 * REACH:.0f} %, median (range) |", "|---|---:|---|---|---|"]
     for cell in cells:
         rows = sorted(cell.rows, key=lambda r: r["seed"])
         if rows:
             lines.append(f"| {cell.label} | {len(rows)} "
                          f"| {_mean_and_seeds([r['validation'] for r in rows])} "
-                         f"| {_mean_and_seeds([r['late_drop'] for r in rows])} |")
+                         f"| {_mean_and_seeds([r['late_drop'] for r in rows])} "
+                         f"| {reach_text([r.get('reach') for r in rows])} |")
     return lines
 
 
@@ -343,7 +364,8 @@ def row_json(r: dict[str, Any]) -> dict[str, Any]:
     return {"run": str(r["run"]), "seed": r["seed"], "steps": r["steps"],
             "partial": r["partial"], "train_s": r["train_s"], "commit": r["commit"],
             "checkpoint": r["checkpoint"], "validation_success": r["validation"],
-            "late_drop": r["late_drop"], "success": _json_rate(r["success"]),
+            "late_drop": r["late_drop"], "reach_steps": r.get("reach"),
+            "success": _json_rate(r["success"]),
             "crash": _json_rate(r["crash"]), "return": r["return"],
             "tests": {name: {"checkpoint": d["pilot"]["checkpoint"],
                              "chosen": d.get("chosen"),
