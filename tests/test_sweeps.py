@@ -814,5 +814,45 @@ def test_tune_prefers_a_sane_learning_rate_and_asha_stops_trials_early(flow, tmp
     assert prepared.config.agent.lr == best["params"]["agent.lr"]
     assert prepared.config.flow.path == str(flow.resolve())
     assert (folder / "trials.md").read_text().count("| ppo-t") == 4
+    assert (folder / "trials.png").is_file()
+    assert "separation" in json.loads((folder / "trials.json").read_text())
     seeds = {json.loads(p.read_text())["seed"] for p in folder.glob("*/eval/*.json")}
     assert seeds == {2_000_003}  # validation episodes only: never the test episodes
+
+
+def test_tune_separation_ranks_the_knob_that_splits_the_best_half_first(flow, tmp_path):
+    """A knob whose value decides the validation score separates the halves completely (1),
+    a knob drawn alike in both halves not at all (0); stopped trials are left out, and the
+    search's record (markdown, JSON, figure) is written from the same rows."""
+    from PIL import Image
+
+    from uavflow.sweeps.tune import TuneSpec, separation, trials_markdown, write_trials
+
+    spec = TuneSpec.model_validate(tune_dict(flow, space={
+        "agent.lr": {"loguniform": [1e-5, 1e-2]},
+        "agent.clip": {"choice": [0.1, 0.2]},
+        "agent.epochs": {"int": [2, 10]}}))
+    rows = []
+    for i in range(8):  # lr decides the score; clip alternates within each half
+        rows.append({"trial": f"t{i}", "state": "completed", "env_steps": spec.steps,
+                     "params": {"agent.lr": 10.0 ** (-5 + 0.4 * i), "agent.clip": [0.1, 0.2][i % 2],
+                                "agent.epochs": [2, 10, 10, 2, 2, 10, 10, 2][i]},
+                     "score": 0.1 * i, "val_score": 0.1 * i})
+    rows.append({"trial": "t8", "state": "stopped early", "env_steps": 1, "score": 0.99,
+                 "val_score": None, "params": {"agent.lr": 1e-5, "agent.clip": 0.1,
+                                               "agent.epochs": 2}})
+    sep = {d["knob"]: d for d in separation(spec, rows)}
+    assert next(iter(separation(spec, rows)))["knob"] == "agent.lr"
+    assert sep["agent.lr"]["separation"] == 1.0 and sep["agent.lr"]["top_half"] == "higher"
+    assert sep["agent.clip"]["separation"] == 0.0 and sep["agent.clip"]["top_half"] == "alike"
+    assert sep["agent.epochs"]["separation"] == 0.0
+    assert separation(spec, rows[:3]) == []  # under 4 trials that ran to the end
+    text = trials_markdown(spec, rows, rows[7])
+    assert "| agent.lr | 1.00 | " in text and "t7 **best**" in text
+    assert sep["agent.lr"]["chance"] < 1.0 and sep["agent.clip"]["chance"] > 0.0
+    assert "Needs at least 4 trials" in trials_markdown(spec, rows[:3], None)
+    write_trials(tmp_path, spec, rows, rows[7])
+    assert json.loads((tmp_path / "trials.json").read_text())["separation"][0]["knob"] == \
+        "agent.lr"
+    with Image.open(tmp_path / "trials.png") as im:
+        assert im.size[0] > 500

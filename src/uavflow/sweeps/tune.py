@@ -325,10 +325,21 @@ def run_tune(plan: TunePlan, address: str | None = None, max_concurrent: int | N
     if best is not None:
         best_path = plan.tune_dir / "best_config.json"
         atomic_write_json(best_path, best_config(plan, best["params"]))
-    atomic_write_text(plan.tune_dir / "trials.csv", _csv(rows))
-    atomic_write_text(plan.tune_dir / "trials.md", trials_markdown(spec, rows, best))
-    atomic_write_json(plan.tune_dir / "trials.json", {"rows": rows, "best": best})
+    write_trials(plan.tune_dir, spec, rows, best)
     return TuneOutcome(plan.tune_dir, rows, best, best_path)
+
+
+def write_trials(folder: Path, spec: TuneSpec, rows: list[dict[str, Any]],
+                 best: dict[str, Any] | None) -> None:
+    """The search's record: ``trials.csv``, ``trials.md`` (every trial, then which knob
+    separates the best half), ``trials.json`` and the figure ``trials.png``."""
+    from uavflow.plots.tune import render_trials
+
+    atomic_write_text(folder / "trials.csv", _csv(rows))
+    atomic_write_text(folder / "trials.md", trials_markdown(spec, rows, best))
+    atomic_write_json(folder / "trials.json", {"rows": rows, "best": best,
+                                               "separation": separation(spec, rows)})
+    render_trials(spec, rows, best, folder / "trials.png")
 
 
 def _row(result: Any, spec: TuneSpec) -> dict[str, Any]:
@@ -370,6 +381,76 @@ def _csv(rows: list[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
+#: Random splits of the trials into halves that give each knob's chance level.
+CHANCE_DRAWS = 2000
+
+
+def separation(spec: TuneSpec, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per knob, how far its values tell the top half of the trials that ran to the end (by
+    validation score) from the bottom half, most separating first; empty under 4 such trials.
+
+    A number's separation is |2 AUC - 1| (Mann-Whitney: the chance that a top-half value
+    exceeds a bottom-half one, ties counting half), a choice's the total variation distance
+    of the two halves' value frequencies: 0 when the halves look alike, 1 when no value is
+    shared. With an odd count the middle trial belongs to neither half. ``chance`` is the
+    95th percentile of the same measure over random splits of the same trials (seeded), so
+    a knob at or under it separates no more than a coin would.
+    """
+    import numpy as np
+
+    done = sorted((r for r in rows if r["val_score"] is not None),
+                  key=lambda r: (-r["val_score"], r["trial"]))
+    half = len(done) // 2
+    if half < 2:
+        return []
+    rng = np.random.default_rng(0)
+    splits = [rng.permutation(len(done)) for _ in range(CHANCE_DRAWS)]
+    out = []
+    for key, dim in spec.space.items():
+        kind = next(iter(dim))
+        values = [r["params"].get(key) for r in done]
+        order = list(dict.fromkeys(dim["choice"])) if kind == "choice" else []
+
+        def measure(a: list[Any], b: list[Any], kind: str = kind, order: list[Any] = order
+                    ) -> float:
+            if kind == "choice":
+                return 0.5 * sum(abs(a.count(v) - b.count(v)) for v in order) / half
+            return abs(2 * sum((x > y) + 0.5 * (x == y) for x in a for y in b) / half ** 2 - 1)
+
+        a, b = values[:half], values[len(done) - half:]
+        sep = measure(a, b)
+        chance = float(np.percentile([measure([values[i] for i in p[:half]],
+                                              [values[i] for i in p[half:2 * half]])
+                                      for p in splits], 95))
+        if kind == "choice":
+            lead = max(order, key=lambda v: a.count(v) - b.count(v))
+            direction = f"more often {word(lead)}" if sep > 0 else "alike"
+            said = f"top half {_counts(a, order)}; bottom half {_counts(b, order)}"
+        else:
+            wins = sum((x > y) + 0.5 * (x == y) for x in a for y in b) / half ** 2
+            direction = "higher" if wins > 0.5 else "lower" if wins < 0.5 else "alike"
+            said = (f"top half median {format_cell(_median(a))}; bottom half median "
+                    f"{format_cell(_median(b))}")
+        out.append({"knob": key, "kind": kind, "separation": sep, "chance": chance,
+                    "top_half": direction, "detail": said})
+    out.sort(key=lambda d: (-d["separation"], d["knob"]))
+    return out
+
+
+def _counts(values: list[Any], order: list[Any]) -> str:
+    return ", ".join(f"{word(v)} x{values.count(v)}" for v in order if v in values)
+
+
+def word(v: Any) -> str:
+    """A value as a spec writes it: ``false``, ``cosine``, ``1,280``."""
+    return format_cell(v, lambda x: json.dumps(x).strip('"'))
+
+
+def _median(values: list[float]) -> float:
+    v = sorted(values)
+    return 0.5 * (v[(len(v) - 1) // 2] + v[len(v) // 2])
+
+
 def trials_markdown(spec: TuneSpec, rows: list[dict[str, Any]], best: dict[str, Any] | None
                     ) -> str:
     keys = list(spec.space)
@@ -387,6 +468,23 @@ def trials_markdown(spec: TuneSpec, rows: list[dict[str, Any]], best: dict[str, 
         lines.append(f"| {r['trial']}{mark} | {r['state']} | {vals} | "
                      f"{format_cell(r['env_steps'])} | {format_cell(r['score'])} | "
                      f"{format_cell(r['val_score'])} |")
+    sep = separation(spec, rows)
+    done = sum(r["val_score"] is not None for r in rows)
+    lines += ["", "## Which knob separates the best half", ""]
+    if not sep:
+        lines.append(f"Needs at least 4 trials that ran to the end ({done} did).")
+    else:
+        lines += [f"The {done} trials that ran to the end, split at their median {metric} on "
+                  "validation: per knob, 0 when the two halves' values look alike and 1 when "
+                  "they never overlap (numbers: |2 AUC - 1|; choices: total variation). Read it "
+                  f"as a ranking of {len(sep)} knobs over {done} trials; chance = the 95th "
+                  f"percentile over {CHANCE_DRAWS} random splits of the same trials, which a "
+                  "knob must pass to separate more than a coin.", "",
+                  "| knob | separation | chance (95 %) | top half's values | detail |",
+                  "|---|---:|---:|---|---|"]
+        lines += [f"| {d['knob']} | {d['separation']:.2f} | {d['chance']:.2f} | "
+                  f"{d['top_half']} | {d['detail']} |" for d in sep]
+    lines += ["", "Every trial's score against each knob: ![trials](trials.png)"]
     return "\n".join(lines) + "\n"
 
 
