@@ -415,7 +415,7 @@ def separation(spec: TuneSpec, rows: list[dict[str, Any]]) -> list[dict[str, Any
                     ) -> float:
             if kind == "choice":
                 return 0.5 * sum(abs(a.count(v) - b.count(v)) for v in order) / half
-            return abs(2 * sum((x > y) + 0.5 * (x == y) for x in a for y in b) / half ** 2 - 1)
+            return abs(2 * _auc(a, b) - 1)
 
         a, b = values[:half], values[len(done) - half:]
         sep = measure(a, b)
@@ -427,7 +427,7 @@ def separation(spec: TuneSpec, rows: list[dict[str, Any]]) -> list[dict[str, Any
             direction = f"more often {word(lead)}" if sep > 0 else "alike"
             said = f"top half {_counts(a, order)}; bottom half {_counts(b, order)}"
         else:
-            wins = sum((x > y) + 0.5 * (x == y) for x in a for y in b) / half ** 2
+            wins = _auc(a, b)
             direction = "higher" if wins > 0.5 else "lower" if wins < 0.5 else "alike"
             said = (f"top half median {format_cell(_median(a))}; bottom half median "
                     f"{format_cell(_median(b))}")
@@ -435,6 +435,11 @@ def separation(spec: TuneSpec, rows: list[dict[str, Any]]) -> list[dict[str, Any
                     "top_half": direction, "detail": said})
     out.sort(key=lambda d: (-d["separation"], d["knob"]))
     return out
+
+
+def _auc(a: list[float], b: list[float]) -> float:
+    """The chance that a value of ``a`` exceeds one of ``b``, ties counting half."""
+    return sum((x > y) + 0.5 * (x == y) for x in a for y in b) / (len(a) * len(b))
 
 
 def _counts(values: list[Any], order: list[Any]) -> str:
