@@ -37,6 +37,7 @@ nav:
       - Findings: results/findings.md
       - The plan on the paper's task: results/paper_claim_plan.md
       - "B: tuned agents, paper's task": results/paper_task_tuned/report.md
+      - "B on flow v2": results/paper_task_tuned_v2/report.md
       - "A: the authors' schedule": results/paper_task_authors/report.md
       - "C: memory ablation": results/memory_ablation/report.md
       - "D: PPO+LSTM's late decline": results/lstm_decline/report.md

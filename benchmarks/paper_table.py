@@ -181,7 +181,7 @@ DIRTY = {OURS: f"`+dirty`: {FAMILIES_DIRTY}"}
 
 def _made(doc: dict, name: str) -> str:
     note = f" ({DIRTY[name]})" if doc["commit"].endswith("+dirty") and name in DIRTY else ""
-    runs = " and ".join(f"`{name}/{s}/runs/`" for s in doc["sweeps"])
+    runs = ", ".join(f"`{name}/{s}/runs/`" for s in doc["sweeps"])
     return (f"report: `{name}/report.md`, made {doc['created'][:16].replace('T', ' ')} UTC on "
             f"the code of commit `{doc['commit']}`{note}; every trial's small files and "
             f"policy-only selected checkpoint in {runs}")

@@ -151,3 +151,20 @@ def test_rules_read_a_tasks_v2_rerun_only_once_its_three_agents_are_measured(mon
     reports[paper_table.B_V2] = full
     assert dict((p, n) for p, _, n in paper_table.tasks())["paper"] == paper_table.B_V2
     assert "superseded by the row above" in paper_table.headline()
+
+
+def test_readme_states_what_the_flow_moved_on_the_papers_task():
+    """The README's v2-minus-v1 differences for experiment B are paper_table.py's, agent by
+    agent (the reading in brackets left out)."""
+    import re
+
+    paper_table = _load("paper_table")
+    moved = paper_table._flows_moved(paper_table._report(paper_table.B_V2),
+                                     paper_table._report(paper_table.B_V1))
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    pieces = [re.sub(r" \(.*\)$", "", piece) for piece in moved.split("; ")]
+    assert len(pieces) >= 2
+    said = re.search(r"re-run on v2 with the same specs and seeds \(the row below it\), (.*?) "
+                     r"points \(Welch 95 %\)", readme)
+    assert said, "README lacks the v2 re-run sentence"
+    assert said.group(1) == " and ".join(pieces)
