@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,19 +27,18 @@ def _x(kind: str, dim: dict[str, Any], value: Any, index: int, count: int) -> fl
     return dim["choice"].index(value) + spread
 
 
-def render_trials(spec: Any, rows: list[dict[str, Any]], best: dict[str, Any] | None,
-                  path: str | os.PathLike[str]) -> Path:
-    """Write the figure of ``rows`` (``uavflow tune``'s trial rows) for ``spec``'s space."""
-    from uavflow.sweeps.tune import word
-
-    keys = list(spec.space)
+def render_trials(space: dict[str, dict[str, Any]], rows: list[dict[str, Any]],
+                  best: dict[str, Any] | None, path: str | os.PathLike[str], *, title: str,
+                  metric: str, steps: int, label: Callable[[Any], str] = str) -> Path:
+    """Write the figure of ``rows`` (``uavflow tune``'s trial rows: ``trial``, ``params``,
+    ``score``, ``val_score``) over ``space`` (a tune spec's); ``label`` writes a choice."""
+    keys = list(space)
     nrows = math.ceil(len(keys) / COLUMNS)
     ncols = min(COLUMNS, len(keys))
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.2 * ncols, 2.6 * nrows), squeeze=False,
                              sharey=True, constrained_layout=True)
-    metric = spec.metric.replace("_", " ")
     for ax, key in zip(axes.flat, keys, strict=False):
-        dim = spec.space[key]
+        dim = space[key]
         kind = next(iter(dim))
         for i, r in enumerate(rows):
             value = r["params"].get(key)
@@ -53,7 +53,7 @@ def render_trials(spec: Any, rows: list[dict[str, Any]], best: dict[str, Any] | 
                 ax.plot(x, r["score"], "o", mfc="none", mec="0.45", ms=5)
         if kind == "choice":
             ax.set_xticks(range(len(dim["choice"])),
-                          [word(v) for v in dim["choice"]])
+                          [label(v) for v in dim["choice"]])
             ax.set_xlim(-0.5, len(dim["choice"]) - 0.5)
         elif kind == "loguniform":
             from matplotlib.ticker import NullFormatter
@@ -68,7 +68,7 @@ def render_trials(spec: Any, rows: list[dict[str, Any]], best: dict[str, Any] | 
     for ax in axes[:, 0]:
         ax.set_ylabel(metric)
     done = sum(r["val_score"] is not None for r in rows)
-    fig.suptitle(f"{spec.name}: {len(rows)} trials; filled = validation {metric} of the "
-                 f"{done} that ran to {spec.steps:,} env steps (ringed: best), hollow = "
+    fig.suptitle(f"{title}: {len(rows)} trials; filled = validation {metric} of the "
+                 f"{done} that ran to {steps:,} env steps (ringed: best), hollow = "
                  "last training-time score of a stopped trial", fontsize=9)
     return save_figure(fig, path)

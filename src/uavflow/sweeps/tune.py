@@ -339,7 +339,8 @@ def write_trials(folder: Path, spec: TuneSpec, rows: list[dict[str, Any]],
     atomic_write_text(folder / "trials.md", trials_markdown(spec, rows, best))
     atomic_write_json(folder / "trials.json", {"rows": rows, "best": best,
                                                "separation": separation(spec, rows)})
-    render_trials(spec, rows, best, folder / "trials.png")
+    render_trials(spec.space, rows, best, folder / "trials.png", title=spec.name,
+                  metric=spec.metric.replace("_", " "), steps=spec.steps, label=word)
 
 
 def _row(result: Any, spec: TuneSpec) -> dict[str, Any]:
