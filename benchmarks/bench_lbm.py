@@ -245,6 +245,12 @@ def _figures_cylinder(series: dict, ds) -> None:
     plt.close(fig)
 
 
+def _measured(facts: dict, part: str) -> str:
+    when = facts.get("measured", {}).get(part)
+    return (f"Measured {when}." if when else
+            "Measured before this file recorded when: see its git history.")
+
+
 def write_markdown(facts: dict) -> None:
     lines = ["# Lattice-Boltzmann generator: validation and speed", "",
              f"Written by `benchmarks/bench_lbm.py` on {facts['host']} "
@@ -253,7 +259,7 @@ def write_markdown(facts: dict) -> None:
              "`.venv/bin/python benchmarks/bench_lbm.py`.", ""]
     if "speed" in facts:
         s = facts["speed"]
-        lines += ["## Speed of one time step", "",
+        lines += ["## Speed of one time step", "", _measured(facts, "speed"), "",
                   f"Default urban lattice, {s['lattice'][0]} x {s['lattice'][1]} cells (D2Q9, "
                   "recursive regularised BGK + Smagorinsky, all boundary conditions).", "",
                   "| implementation | threads | steps | MLUPS (wall) | MLUPS per CPU-second "
@@ -266,7 +272,7 @@ def write_markdown(facts: dict) -> None:
     if "default" in facts:
         d = facts["default"]
         la = d["lattice"]
-        lines += ["## Default records (`uavflow flow generate`)", "",
+        lines += ["## Default records (`uavflow flow generate`)", "", _measured(facts, "default"), "",
                   f"Command: `{d['command']}`", "",
                   f"- lattice {la['nx']} x {la['ny']} cells, {la['steps']} steps (u_lattice = "
                   f"{la['u_lattice']:.3f}, tau = {la['tau']:.4f}, dt = {la['dt']:.4g} h/U)",
@@ -304,7 +310,7 @@ def write_markdown(facts: dict) -> None:
                   "![probe and flux](lbm_urban_probe_flux.png)", ""]
     if "cylinder" in facts:
         c = facts["cylinder"]
-        lines += ["## Schäfer & Turek (1996) 2D-2: cylinder in a channel, Re = 100", "",
+        lines += ["## Schäfer & Turek (1996) 2D-2: cylinder in a channel, Re = 100", "", _measured(facts, "cylinder"), "",
                   "Channel 22 D x 4.1 D, cylinder at (2 D, 2 D), parabolic inflow with mean "
                   "U_mean (Re = U_mean D / nu), no-slip walls; Strouhal number St = f D / "
                   "U_mean from the mean crossings of v at (3.5 D, 2 D) over 40 D/U after a "
@@ -336,6 +342,13 @@ def main() -> None:
     previous = RESULTS / "lbm.json"
     facts: dict = json.loads(previous.read_text()) if previous.exists() else {}
     facts.update({"host": os.uname().nodename, "cpus": os.cpu_count()})
+    from datetime import UTC, datetime
+
+    from uavflow.runs.trainer import git_commit
+
+    when = (f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC on commit "
+            f"`{git_commit(short=True, ignore=('benchmarks/results',)) or 'unknown'}`")
+    facts["measured"] = {**facts.get("measured", {}), **dict.fromkeys(args.parts, when)}
     if "speed" in args.parts:
         facts["speed"] = bench_speed(args.steps, args.numpy_steps)
     if "default" in args.parts:
