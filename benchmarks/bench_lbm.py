@@ -272,7 +272,8 @@ def write_markdown(facts: dict) -> None:
     if "default" in facts:
         d = facts["default"]
         la = d["lattice"]
-        lines += ["## Default records (`uavflow flow generate`)", "", _measured(facts, "default"), "",
+        lines += ["## Default records (`uavflow flow generate`)", "",
+                  _measured(facts, "default"), "",
                   f"Command: `{d['command']}`", "",
                   f"- lattice {la['nx']} x {la['ny']} cells, {la['steps']} steps (u_lattice = "
                   f"{la['u_lattice']:.3f}, tau = {la['tau']:.4f}, dt = {la['dt']:.4g} h/U)",
@@ -310,7 +311,8 @@ def write_markdown(facts: dict) -> None:
                   "![probe and flux](lbm_urban_probe_flux.png)", ""]
     if "cylinder" in facts:
         c = facts["cylinder"]
-        lines += ["## Schäfer & Turek (1996) 2D-2: cylinder in a channel, Re = 100", "", _measured(facts, "cylinder"), "",
+        lines += ["## Schäfer & Turek (1996) 2D-2: cylinder in a channel, Re = 100", "",
+                  _measured(facts, "cylinder"), "",
                   "Channel 22 D x 4.1 D, cylinder at (2 D, 2 D), parabolic inflow with mean "
                   "U_mean (Re = U_mean D / nu), no-slip walls; Strouhal number St = f D / "
                   "U_mean from the mean crossings of v at (3.5 D, 2 D) over 40 D/U after a "
