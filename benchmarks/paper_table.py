@@ -70,9 +70,11 @@ def _cells(name: str) -> list[dict]:
     return doc["cells"] if doc else []
 
 
+#: Experiment B re-run on today's flow (v2), and the same sweeps on v1 (the table above).
+B_V2, B_V1 = "paper_task_tuned_v2", "paper_task_tuned"
 #: An experiment re-run on today's built-in flow (v2): its report directory -> the name its
 #: sweep specs start with (``examples/sweeps/<experiment>_*.yaml``, the same as on v1).
-RERUNS = {"paper_task_tuned_v2": "paper_task_tuned"}
+RERUNS = {B_V2: B_V1}
 
 
 def _missing_parts(name: str) -> list[str]:
@@ -139,10 +141,6 @@ episode noise only; the plan and its decision rules, written before the runs:
                  f"{paper_sr} %. ")
     text += "Where the failures are is in each report's failure analysis.\n\n"
     return text + paper_task_v2()
-
-
-#: Experiment B re-run on today's flow (v2), and the same sweeps on v1 (the table above).
-B_V2, B_V1 = "paper_task_tuned_v2", "paper_task_tuned"
 
 
 def paper_task_v2() -> str:

@@ -234,7 +234,7 @@ def stability_table(cells: list[Cell]) -> list[str]:
             lines.append(f"| {cell.label} | {len(rows)} "
                          f"| {_mean_and_seeds([r['validation'] for r in rows])} "
                          f"| {_mean_and_seeds([r['late_drop'] for r in rows])} "
-                         f"| {reach_text([r.get('reach') for r in rows])} |")
+                         f"| {reach_text([r['reach'] for r in rows])} |")
     return lines
 
 
@@ -364,7 +364,7 @@ def row_json(r: dict[str, Any]) -> dict[str, Any]:
     return {"run": str(r["run"]), "seed": r["seed"], "steps": r["steps"],
             "partial": r["partial"], "train_s": r["train_s"], "commit": r["commit"],
             "checkpoint": r["checkpoint"], "validation_success": r["validation"],
-            "late_drop": r["late_drop"], "reach_steps": r.get("reach"),
+            "late_drop": r["late_drop"], "reach_steps": r["reach"],
             "success": _json_rate(r["success"]),
             "crash": _json_rate(r["crash"]), "return": r["return"],
             "tests": {name: {"checkpoint": d["pilot"]["checkpoint"],
