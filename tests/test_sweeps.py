@@ -818,6 +818,11 @@ def test_tune_prefers_a_sane_learning_rate_and_asha_stops_trials_early(flow, tmp
     assert "separation" in json.loads((folder / "trials.json").read_text())
     seeds = {json.loads(p.read_text())["seed"] for p in folder.glob("*/eval/*.json")}
     assert seeds == {2_000_003}  # validation episodes only: never the test episodes
+    # progress off a terminal: a line per trial state change, under the trials' folder names
+    for row in rows:
+        assert f"trial {row['trial']}: running" in r.stderr, r.stderr[-3000:]
+        end = "finished" if row["state"] == "completed" else "stopped"
+        assert f"trial {row['trial']}: {end}" in r.stderr, r.stderr[-3000:]
 
 
 def test_tune_separation_ranks_the_knob_that_splits_the_best_half_first(flow, tmp_path):

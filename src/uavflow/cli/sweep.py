@@ -29,11 +29,12 @@ class Board:
     """The state of every trial, shown as a live rich table on a terminal, else as a plain
     line per state change and a summary line now and then."""
 
-    def __init__(self, trial_ids: list[str], live: bool) -> None:
+    def __init__(self, trial_ids: list[str], live: bool, what: str = "sweep") -> None:
         self.rows: dict[str, dict[str, Any]] = {
             t: {"state": "pending", "steps": None, "total": None, "sps": None, "sr": None}
             for t in trial_ids}
         self.live_mode = live
+        self.what = what  # the summary line's name: "sweep" or "search"
         self._lock = threading.Lock()
         self._last_line = time.monotonic()
         self._live: Any = None
@@ -107,7 +108,7 @@ class Board:
         for r in self.rows.values():
             counts[r["state"]] = counts.get(r["state"], 0) + 1
         if not changed:
-            say(err_console, "sweep: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
+            say(err_console, f"{self.what}: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
 
     def _start(self) -> None:
         """The live table, from the first trial event on (so that an error before any
@@ -244,6 +245,7 @@ def tune_cmd(
     num_cpus: int | None = typer.Option(
         None, "--num-cpus", min=1, help="CPUs of the embedded Ray (default: all cores)."),
     json_out: bool = typer.Option(False, "--json", help="Print the trials as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No live table of the trials."),
 ) -> None:
     """Search hyperparameters on Ray Tune (Optuna TPE, ASHA early stopping).
 
@@ -260,8 +262,11 @@ def tune_cmd(
     argv = ["uavflow", *sys.argv[1:]]
     say(err_console, f"search {plan.spec.name}: {plan.spec.trials} trial(s) of "
                      f"{plan.spec.algo} -> {plan.tune_dir}")
-    outcome = run_tune(plan, address, max_concurrent, num_cpus,
-                       note=lambda text: say(err_console, text), argv=argv)
+    board = Board([], live=err_console.is_terminal and not quiet, what="search")
+    with board:
+        outcome = run_tune(plan, address, max_concurrent, num_cpus,
+                           note=lambda text: say(err_console, text), argv=argv,
+                           on_event=board)
     if json_out:
         print_json({"rows": outcome.rows, "best": outcome.best,
                     "best_config": str(outcome.best_config) if outcome.best_config else None})

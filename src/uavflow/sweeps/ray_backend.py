@@ -184,8 +184,9 @@ def _trainable(config: dict[str, Any], plan: dict[str, Any]) -> None:
         tune.report({"trial": trial.id, "status": "error", "error": str(exc)})
 
 
-def _events_callback(on_event: Event) -> Any:
-    """A Tune callback that forwards trial events to ``on_event`` (in the driver).
+def events_callback(on_event: Event, name: Callable[[Any], str] | None = None) -> Any:
+    """A Tune callback that forwards trial events to ``on_event`` (in the driver), each
+    under ``name(trial)`` (default: the sweep's trial id in its config).
 
     Tune pickles its callbacks with the experiment state; the sink (a live display with a
     lock) stays out of the pickle.
@@ -201,7 +202,7 @@ def _events_callback(on_event: Event) -> Any:
 
         def _send(self, trial: Any, event: str, data: dict[str, Any]) -> None:
             if self.sink is not None:
-                self.sink(trial.config["trial"], event, data)
+                self.sink(name(trial) if name else trial.config["trial"], event, data)
 
         def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
             self._send(trial, "start", {})
@@ -268,7 +269,7 @@ def run_trials(plan: Any, trial_ids: list[str], argv: list[str], on_event: Event
             name=f"run-{datetime.now(UTC):%Y%m%d-%H%M%S}-{os.getpid()}",
             storage_path=str(storage), verbose=0,
             failure_config=tune.FailureConfig(max_failures=MAX_FAILURES),
-            callbacks=[_events_callback(on_event)]),
+            callbacks=[events_callback(on_event)]),
     )
     try:
         grid = tuner.fit()

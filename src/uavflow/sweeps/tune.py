@@ -218,6 +218,11 @@ def _search_space(spec: TuneSpec) -> dict[str, Any]:
     return out
 
 
+def trial_name(algo: str, trial_id: str) -> str:
+    """A search trial's folder and row name, from Tune's trial id: ``ppo-lstm-tae492a4c``."""
+    return f"{algo}-t{trial_id.rsplit('_', 1)[-1]}"
+
+
 def _trainable(config: dict[str, Any], payload: dict[str, Any]) -> None:
     """One tune trial: train with the sampled params, report the score, then validate."""
     from ray import tune
@@ -228,7 +233,7 @@ def _trainable(config: dict[str, Any], payload: dict[str, Any]) -> None:
 
     spec: TuneSpec = payload["spec"]
     params = {k: config[k] for k in spec.space}
-    tid = f"{spec.algo}-t{tune.get_context().get_trial_id().rsplit('_', 1)[-1]}"
+    tid = trial_name(spec.algo, tune.get_context().get_trial_id())
     run_dir = Path(payload["tune_dir"]) / tid
     metric = METRICS[spec.metric]
     trial = Trial(tid, spec.algo, spec.seed, payload["flow"]["name"], params,
@@ -273,10 +278,13 @@ class TuneOutcome:
 
 def run_tune(plan: TunePlan, address: str | None = None, max_concurrent: int | None = None,
              num_cpus: int | None = None, note: Callable[[str], None] | None = None,
-             argv: list[str] | None = None) -> TuneOutcome:
+             argv: list[str] | None = None,
+             on_event: Callable[[str, str, dict[str, Any]], None] | None = None
+             ) -> TuneOutcome:
     """Search the space on Ray Tune; write ``tune.json``, ``trials.csv``, ``trials.md`` and
-    ``best_config.json`` into the tune folder."""
-    from uavflow.sweeps.ray_backend import import_ray, ray_session
+    ``best_config.json`` into the tune folder. ``on_event(trial, event, data)`` hears each
+    trial's start, results and end (as ``uavflow sweep run``'s table does)."""
+    from uavflow.sweeps.ray_backend import events_callback, import_ray, ray_session
 
     tell = note or (lambda _: None)
     if (plan.tune_dir / TUNE_FILE).exists():
@@ -309,8 +317,11 @@ def run_tune(plan: TunePlan, address: str | None = None, max_concurrent: int | N
             tune_config=tune.TuneConfig(
                 metric="score", mode="max", num_samples=spec.trials, scheduler=scheduler,
                 search_alg=OptunaSearch(seed=spec.seed), max_concurrent_trials=max_concurrent),
-            run_config=tune.RunConfig(name="search", storage_path=str(plan.tune_dir / "tune"),
-                                      verbose=0),
+            run_config=tune.RunConfig(
+                name="search", storage_path=str(plan.tune_dir / "tune"), verbose=0,
+                callbacks=[events_callback(on_event, lambda t: trial_name(spec.algo,
+                                                                          t.trial_id))]
+                if on_event else None),
         )
         try:
             grid = tuner.fit()

@@ -1,0 +1,141 @@
+"""Issue 28's screen rules (benchmarks/paper_best_screen.py) and the search's keep."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+screen = _load("paper_best_screen")
+
+
+def _row(trial: str, val: float | None, score: float | None = 0.8, **params) -> dict:
+    return {"trial": trial, "state": "completed" if val is not None else "stopped early",
+            "params": {"agent.lr": 1e-3, **params}, "env_steps": 4_000_000 if val else 1_000_000,
+            "score": score, "val_score": val, "error": None}
+
+
+def test_r1_takes_the_best_validation_srs_over_both_parts_and_only_finished_trials():
+    tables = {"tune_paper_ppo_lstm_a": [_row("ppo-lstm-ta1", 0.90), _row("ppo-lstm-ta2", None),
+                                        _row("ppo-lstm-ta3", 0.95)],
+              "tune_paper_ppo_lstm_b": [_row("ppo-lstm-tb1", 0.93), _row("ppo-lstm-tb2", 0.80)]}
+    got = screen.candidates(tables)
+    assert [r["trial"] for r in got] == ["ppo-lstm-ta3", "ppo-lstm-tb1", "ppo-lstm-ta1"]
+    assert [screen.sweep_name(r) for r in got][:2] == ["paper_best_screen_a_ta3",
+                                                       "paper_best_screen_b_tb1"]
+    # fewer finished trials than candidates: all of them
+    assert len(screen.candidates({"p_a": [_row("ppo-lstm-t1", 0.5), _row("ppo-lstm-t2", None)]})
+               ) == 1
+
+
+def test_r1_breaks_a_validation_tie_by_training_time_score_then_trial_id():
+    tables = {"x_a": [_row("ppo-lstm-tz", 0.9, score=0.7), _row("ppo-lstm-ty", 0.9, score=0.8),
+                      _row("ppo-lstm-tx", 0.9, score=0.7)]}
+    assert [r["trial"] for r in screen.candidates(tables)] == ["ppo-lstm-ty", "ppo-lstm-tx",
+                                                               "ppo-lstm-tz"]
+
+
+def test_written_specs_are_valid_sweeps_of_the_candidates_knobs(tmp_path):
+    """Each spec parses as a sweep: 3 seeds x 8M on `paper`, the trial's knobs as overrides
+    (floats at full precision), and today's is lstm_decline's cell D."""
+    from uavflow.agents.config import PPOLSTMConfig, _preset_values
+    from uavflow.sweeps.spec import load_spec
+
+    lr = 0.0012345678901234
+    parts = {}
+    for part, rows in (("tune_paper_ppo_lstm_a", [_row("ppo-lstm-ta1", 0.9, **{
+            "agent.lr": lr, "agent.lstm_hidden": 32, "agent.privileged_critic": True,
+            "agent.lr_schedule": "cosine"})]),
+            ("tune_paper_ppo_lstm_b", [_row("ppo-lstm-tb1", 0.8)])):
+        (tmp_path / part).mkdir()
+        (tmp_path / part / "trials.json").write_text(json.dumps({"rows": rows}))
+        parts[part] = rows
+    out = tmp_path / "specs"
+    written = screen.write_specs(tmp_path, out)
+    names = sorted(p.name for p, _ in written)
+    assert names == ["paper_best_screen_a_ta1.yaml", "paper_best_screen_b_tb1.yaml",
+                     "paper_best_screen_today.yaml"]
+    spec = load_spec(out / "paper_best_screen_a_ta1.yaml")
+    assert spec.seeds == [0, 1, 2] and spec.steps == 8_000_000 and spec.algos == ["ppo-lstm"]
+    assert spec.overrides["env.preset"] == "paper" and spec.overrides["agent.lr"] == lr
+    agent = {k.removeprefix("agent."): v for k, v in spec.overrides.items() if k != "env.preset"}
+    PPOLSTMConfig.model_validate({**_preset_values("ppo-lstm", "default"), **agent})
+    today = load_spec(out / "paper_best_screen_today.yaml")
+    decline = load_spec(ROOT / "examples" / "sweeps" / "lstm_decline.yaml")
+    assert today.overrides == {"env.preset": "paper", "agent.target_kl": None,
+                               "agent.chunk_len": 80}
+    assert decline.grid["agent.target_kl"][0] is None and decline.grid["agent.chunk_len"][0] == 80
+    assert (today.steps, today.seeds, today.training) == (decline.steps, decline.seeds,
+                                                          decline.training)
+
+
+def test_write_specs_refuses_without_both_parts(tmp_path):
+    with pytest.raises(SystemExit, match="missing"):
+        screen.write_specs(tmp_path, tmp_path / "specs")
+
+
+def test_r2_chooses_the_best_mean_and_compares_it_with_today():
+    got = screen.decide({"paper_best_screen_today": [0.88, 0.86, 0.87],
+                         "paper_best_screen_a_t1": [0.90, 0.91, 0.86],
+                         "paper_best_screen_b_t2": [0.95, 0.80, 0.81],
+                         "paper_best_screen_b_t3": [0.99, None, 0.99]})
+    assert got["chosen"] == "paper_best_screen_a_t1"  # t3 has an unfinished seed
+    assert got["means"]["paper_best_screen_b_t3"] is None
+    assert got["beats_today"] is True
+    none = screen.decide({"paper_best_screen_today": [0.95, 0.95, 0.95],
+                          "paper_best_screen_a_t1": [0.90, 0.91, 0.86]})
+    assert none["chosen"] == "paper_best_screen_a_t1" and none["beats_today"] is False
+    text = screen.markdown(none, {"paper_best_screen_today": {"agent.chunk_len": 80},
+                                  "paper_best_screen_a_t1": {"agent.lr": 0.002}})
+    assert "search found nothing" in text and "89.0" in text
+
+
+def test_validation_srs_reads_selected_checkpoints_of_a_kept_sweep(tmp_path):
+    """A kept sweep (runs/<id>/) reads as a live one; an unfinished run gives None."""
+    sweep = tmp_path / "s"
+    trials = [{"id": f"ppo-lstm-s{s}", "seed": s} for s in (1, 0)]
+    (sweep / "runs").mkdir(parents=True)
+    (sweep / "sweep.json").write_text(json.dumps({"trials": trials}))
+    run = sweep / "runs" / "ppo-lstm-s0" / "checkpoints"
+    run.mkdir(parents=True)
+    (run / "selected.json").write_text(json.dumps({
+        "selected": "step_1.pt", "candidates": [{"checkpoint": "last", "success": 0.5},
+                                                {"checkpoint": "step_1.pt", "success": 0.75}]}))
+    (sweep / "runs" / "ppo-lstm-s1").mkdir()
+    (sweep / "runs" / "ppo-lstm-s1" / "sweep_facts.json").write_text('{"finished": false}')
+    assert screen.validation_srs(sweep) == [0.75, None]
+
+
+def test_keep_tune_copies_the_record_and_small_files_only(tmp_path):
+    keep = _load("keep_sweep")
+    tune = tmp_path / "tune_x"
+    rows = [{"trial": "ppo-lstm-t1"}, {"trial": "ppo-lstm-t2"}]
+    (tune / "ppo-lstm-t1" / "eval").mkdir(parents=True)
+    (tune / "ppo-lstm-t1" / "checkpoints").mkdir()
+    (tune / "tune").mkdir()
+    for name in ("tune.json", "trials.md", "trials.csv", "best_config.json"):
+        (tune / name).write_text("{}")
+    (tune / "trials.json").write_text(json.dumps({"rows": rows}))
+    (tune / "ppo-lstm-t1" / "metrics.csv").write_text("a\n")
+    (tune / "ppo-lstm-t1" / "eval" / "validation.json").write_text("{}")
+    (tune / "ppo-lstm-t1" / "checkpoints" / "last.pt").write_bytes(b"x" * 1000)
+    (tune / "tune" / "state.json").write_text("{}")
+    dest = tmp_path / "kept"
+    size = keep.keep_tune(tune, dest)
+    files = sorted(str(p.relative_to(dest)) for p in dest.rglob("*") if p.is_file())
+    assert files == ["best_config.json", "runs/ppo-lstm-t1/eval/validation.json",
+                     "runs/ppo-lstm-t1/metrics.csv", "trials.csv", "trials.json", "trials.md",
+                     "tune.json"]
+    assert size == sum((dest / f).stat().st_size for f in files)
