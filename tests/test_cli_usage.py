@@ -285,3 +285,32 @@ def test_default_output_folders_are_ignored_by_git():
     r = subprocess.run(["git", "check-ignore", "--no-index", *kept], cwd=root,
                        capture_output=True, text=True)
     assert r.stdout == "", r.stdout  # the code and the committed figures are not ignored
+
+
+def test_agent_preset_flag_picks_the_preset_and_refuses_a_wrong_one_in_one_line(tmp_path):
+    """``uavflow train --agent-preset NAME`` is ``--set preset=NAME``: the run's agent is
+    the preset's (`paper`'s lr 1e-4, not `default`'s 1e-3); an unknown name, or one that
+    contradicts the config file's, is one line and exit 2 before any run folder."""
+    from typing import get_args
+
+    from uavflow.agents.config import PRESET_ALIASES, PresetName
+    from uavflow.cli.train import AGENT_PRESETS
+
+    assert set(AGENT_PRESETS) == set(get_args(PresetName)) - set(PRESET_ALIASES)
+    flow = flow_file(tmp_path)
+    r = uavflow("train", "--algo", "ppo", "--agent-preset", "paper", "--flow", flow,
+                "--runs-dir", tmp_path / "runs", "--steps", 80, "--set",
+                f"agent={json.dumps(AGENT)}", "--set", "training.eval_episodes=4", "--set",
+                "training.eval_envs=4", "-q")
+    assert r.returncode == 0, r.stderr
+    config = json.loads((Path(r.stdout.strip().splitlines()[-1]) / "config.json").read_text())
+    assert config["agent"]["lr"] == 1e-4
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"algo": "ppo", "preset": "default"}))
+    for args, said in ((["--agent-preset", "nope"], "unknown agent preset 'nope'"),
+                       (["--agent-preset", "paper", "--config", cfg], "contradicts")):
+        bad = uavflow("train", "--algo", "ppo", *args, "--flow", flow, "--runs-dir",
+                      tmp_path / "bad", "--steps", 80)
+        lines = [ln for ln in bad.stderr.splitlines() if ln.strip()]
+        assert bad.returncode == 2 and len(lines) == 1 and said in lines[0], bad.stderr
+    assert not (tmp_path / "bad").exists()

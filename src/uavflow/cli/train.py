@@ -14,6 +14,9 @@ from uavflow.cli._app import LineProgress, app, err_console, say
 from uavflow.errors import ConfigError
 
 ALGOS = ("ppo-lstm", "ppo", "td3")
+#: uavflow.agents.config.PresetName, named here so that --help imports no agent code (a test
+#: keeps the two equal).
+AGENT_PRESETS = ("paper", "default", "authors-text", "authors-code")
 
 
 @app.command("train")
@@ -22,6 +25,9 @@ def train(
     config: Path | None = typer.Option(None, "--config", help="A JSON run config (examples/)."),
     env_preset: str | None = typer.Option(
         None, "--env-preset", help="Env preset (paper, default, head_vel), as --set env.preset."),
+    agent_preset: str | None = typer.Option(
+        None, "--agent-preset", help=f"Agent preset ({', '.join(AGENT_PRESETS)}; default "
+                                     f"default), as --set preset."),
     flow: Path | None = typer.Option(
         None, "--flow", help="Flow file (default: built-in), or a city family's manifest "
                              "(uavflow flow generate -c urban-family): train on its train "
@@ -48,7 +54,7 @@ def train(
     argv = ["uavflow", *sys.argv[1:]]
     if resume is not None:
         given = (("--algo", algo), ("--config", config), ("--env-preset", env_preset),
-                 ("--flow", flow),
+                 ("--agent-preset", agent_preset), ("--flow", flow),
                  ("--eval-flow", eval_flow), ("--seed", seed), ("--set", sets or None),
                  ("--tensorboard", tensorboard or None))
         extra = [name for name, v in given if v]
@@ -75,6 +81,11 @@ def train(
                 raise ConfigError(f"--env-preset {env_preset} contradicts the config's env "
                                   f"preset {env['preset']!r}")
             spec["env"] = {**env, "preset": env_preset}
+        if agent_preset is not None:
+            if spec.get("preset") not in (None, agent_preset):
+                raise ConfigError(f"--agent-preset {agent_preset} contradicts the config's "
+                                  f"agent preset {spec['preset']!r}")
+            spec["preset"] = agent_preset
         training = dict(spec.get("training") or {})
         if steps is not None:
             training["total_steps"] = steps
