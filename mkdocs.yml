@@ -41,6 +41,8 @@ nav:
       - "A: the authors' schedule": results/paper_task_authors/report.md
       - "C: memory ablation": results/memory_ablation/report.md
       - "D: PPO+LSTM's late decline": results/lstm_decline/report.md
+      - "Beating the paper on its task: the plan": results/paper_best_plan.md
+      - "The search, PPO+LSTM part a": results/paper_best/tune_paper_ppo_lstm_a/trials.md
       - "Our task: the paper's table": results/paper_table_v2/report.md
       - "Our task on flow v1": results/paper_table/report.md
       - "Unseen cities: the plan": results/unseen_cities_plan.md
