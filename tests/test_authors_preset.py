@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.bench_helpers import load_benchmark
 from tests.fixture_envs import ReachEnv
 from tests.tiny_run import flow_file
 from uavflow.agents import agent_preset, make_agent
@@ -503,13 +504,7 @@ def test_target_kl_stops_the_epochs_early():
 # -- the differences table and the E2 spec ---------------------------------------------------
 
 def _table_module():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("authors_code",
-                                                  ROOT / "benchmarks" / "authors_code.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("authors_code")
 
 
 def test_the_differences_table_covers_the_preset_and_is_the_docs():

@@ -2,23 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
+from tests.bench_helpers import load_benchmark
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-screen = _load("paper_best_screen")
+screen = load_benchmark("paper_best_screen")
 
 
 def _row(trial: str, val: float | None, score: float | None = 0.8, **params) -> dict:
@@ -119,7 +113,7 @@ def test_validation_srs_reads_selected_checkpoints_of_a_kept_sweep(tmp_path):
 
 
 def test_keep_tune_copies_the_record_and_small_files_only(tmp_path):
-    keep = _load("keep_sweep")
+    keep = load_benchmark("keep_sweep")
     tune = tmp_path / "tune_x"
     rows = [{"trial": "ppo-lstm-t1"}, {"trial": "ppo-lstm-t2"}]
     (tune / "ppo-lstm-t1" / "eval").mkdir(parents=True)

@@ -3,22 +3,19 @@ near-wall fields whose sign changes are known (no simulation)."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.bench_helpers import load_benchmark
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location(
-        "validate_separation", ROOT / "benchmarks" / "validate_separation.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("validate_separation")
 
 
 vs = _module()
