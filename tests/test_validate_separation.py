@@ -4,14 +4,11 @@ near-wall fields whose sign changes are known (no simulation)."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tests.bench_helpers import load_benchmark
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _module():
