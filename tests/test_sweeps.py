@@ -825,6 +825,30 @@ def test_tune_prefers_a_sane_learning_rate_and_asha_stops_trials_early(flow, tmp
         assert f"trial {row['trial']}: {end}" in r.stderr, r.stderr[-3000:]
 
 
+@pytest.mark.parametrize("knobs", [1, 18])
+def test_tune_prints_its_knobs_in_the_table_only_while_they_fit(knobs, flow, tmp_path,
+                                                                 monkeypatch, capsys):
+    """The printed table of a wide search names trials.md for the knobs instead of squeezing
+    18 columns into the terminal; a narrow one shows them."""
+    import uavflow.sweeps.tune as tune_mod
+
+    space = {f"agent.k{i}": {"choice": [1, 2]} for i in range(knobs)}
+    spec = tune_mod.TuneSpec.model_validate({**tune_dict(flow), "space": space})
+    row = {"trial": "ppo-tx", "state": "completed", "params": {k: 1 for k in space},
+           "env_steps": 10, "score": 0.5, "val_score": 0.6}
+    monkeypatch.setattr(tune_mod, "load_tune_spec", lambda path: spec)
+    monkeypatch.setattr(tune_mod, "plan_tune", lambda s, d: tune_mod.TunePlan(
+        s, tmp_path / "toy", None))
+    monkeypatch.setattr(tune_mod, "run_tune", lambda plan, *a, **k: tune_mod.TuneOutcome(
+        plan.tune_dir, [row], row, tmp_path / "toy" / "best_config.json"))
+    monkeypatch.setenv("COLUMNS", "200")
+    code, out, err = run_cli(monkeypatch, capsys, "tune", "spec.yaml")
+    assert code == 0, err
+    assert "ppo-tx" in out and "0.6" in out
+    assert ("agent.k0" in out) == (knobs == 1)
+    assert (f"every trial's 18 knobs: {tmp_path / 'toy' / 'trials.md'}" in err) == (knobs == 18)
+
+
 def test_tune_separation_ranks_the_knob_that_splits_the_best_half_first(flow, tmp_path):
     """A knob whose value decides the validation score separates the halves completely (1),
     a knob drawn alike in both halves not at all (0); stopped trials are left out, and the

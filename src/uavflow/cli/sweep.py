@@ -271,12 +271,21 @@ def tune_cmd(
         print_json({"rows": outcome.rows, "best": outcome.best,
                     "best_config": str(outcome.best_config) if outcome.best_config else None})
     else:
-        console.print(_trials_table(outcome.rows, list(plan.spec.space), outcome.best))
+        keys = list(plan.spec.space)
+        console.print(_trials_table(outcome.rows, keys if len(keys) <= TABLE_KNOBS else [],
+                                    outcome.best))
+        if len(keys) > TABLE_KNOBS:
+            say(err_console, f"every trial's {len(keys)} knobs: {plan.tune_dir / 'trials.md'}")
     if outcome.best_config is None:
         say(err_console, "no trial ran to the end: no best config")
         raise typer.Exit(1)
     say(err_console, f"best: {outcome.best['trial']} {outcome.best['params']} -> "
                      f"{outcome.best_config}")
+
+
+#: Above this many knobs the printed table leaves them to trials.md: a row of 18 knobs is
+#: unreadable at any terminal width.
+TABLE_KNOBS = 4
 
 
 def _trials_table(rows: list[dict[str, Any]], keys: list[str], best: dict[str, Any] | None
