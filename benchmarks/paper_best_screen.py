@@ -142,6 +142,12 @@ def validation_srs(sweep: Path, select: bool = True) -> list[float | None]:
     return out
 
 
+def _trial_ids(sweep: Path) -> list[str]:
+    """A screen sweep's trial folders, live or kept (``runs/<id>``)."""
+    ids = [t["id"] for t in json.loads((sweep / "sweep.json").read_text())["trials"]]
+    return [i if (sweep / i).is_dir() else f"runs/{i}" for i in ids]
+
+
 def decide(srs: dict[str, list[float | None]], today: str = TODAY) -> dict[str, Any]:
     """R2 on per-seed validation SRs of each screen sweep (``today`` among them): the
     candidate with the highest mean, and whether that mean beats today's. A sweep with an
@@ -155,6 +161,22 @@ def decide(srs: dict[str, list[float | None]], today: str = TODAY) -> dict[str, 
     beats = None if chosen is None or base is None else means[chosen] > base
     return {"means": means, "per_seed": srs, "chosen": chosen, "today": base,
             "beats_today": beats}
+
+
+#: The confirmation (plan, stage 3): 5 seeds x 30M, split into sweeps that each finish in one
+#: session of 2 cores (about 2.5 h of training).
+CONFIRM_SEEDS, CONFIRM_STEPS, CORES, SESSION_H = 5, 30_000_000, 2, 2.5
+
+
+def confirmation_split(rate: float, seeds: int = CONFIRM_SEEDS, steps: int = CONFIRM_STEPS,
+                       cores: int = CORES, session_h: float = SESSION_H) -> list[list[int]]:
+    """The confirmation's seeds in groups, one sweep each, from a trial's env steps/s with
+    ``cores`` trials at a time: as many rounds per sweep as fit in ``session_h``, at least
+    one round (a trial longer than a session is then split no further here)."""
+    hours = steps / rate / 3600
+    per_sweep = cores * max(1, int(session_h // hours))
+    order = list(range(seeds))
+    return [order[i:i + per_sweep] for i in range(0, seeds, per_sweep)]
 
 
 def markdown(result: dict[str, Any], specs: dict[str, dict[str, Any]]) -> str:
@@ -184,6 +206,13 @@ def markdown(result: dict[str, Any], specs: dict[str, dict[str, Any]]) -> str:
         lines.append(f"No candidate's mean beats today's PPO+LSTM ({pct(result['today'])}): by "
                      f"rule R2 the search found nothing, and the confirmation runs the best "
                      f"candidate, {result['chosen']}, labelled as such.")
+    if result.get("steps_per_s"):
+        hours = CONFIRM_STEPS / result["steps_per_s"] / 3600
+        lines += ["", f"The chosen configuration trained at {result['steps_per_s']:,.0f} env "
+                  f"steps/s per trial (median of its screen runs, {CORES} at a time), so a "
+                  f"{CONFIRM_STEPS // 1_000_000}M run takes about {hours:.1f} h: the "
+                  f"confirmation's seeds split into sweeps "
+                  f"{' and '.join(str(g) for g in result['confirmation_split'])}."]
     return "\n".join(lines) + "\n"
 
 
@@ -205,6 +234,12 @@ def run_decide(sweeps_dir: Path, results: Path = RESULTS, select: bool = True
     result["agent"] = None if result["chosen"] is None else {
         k.removeprefix("agent."): v for k, v in specs[result["chosen"]].items()
         if k.startswith("agent.")}
+    rates = [steps_per_s(sweeps_dir / result["chosen"] / t) for t in
+             _trial_ids(sweeps_dir / result["chosen"])] if result["chosen"] else []
+    rates = [r for r in rates if r is not None]
+    result["steps_per_s"] = statistics.median(rates) if rates else None
+    result["confirmation_split"] = (confirmation_split(result["steps_per_s"])
+                                    if result["steps_per_s"] else None)
     atomic_write_json(results / "screen.json", result)
     atomic_write_text(results / "screen.md", markdown(result, specs))
     return result

@@ -133,3 +133,45 @@ def test_keep_tune_copies_the_record_and_small_files_only(tmp_path):
                      "runs/ppo-lstm-t1/metrics.csv", "trials.csv", "trials.json", "trials.md",
                      "tune.json"]
     assert size == sum((dest / f).stat().st_size for f in files)
+
+
+def test_confirmation_split_fits_each_sweep_in_a_session():
+    # 7,000 steps/s: 30M in 1.19 h, two rounds of two per 2.5 h session
+    assert screen.confirmation_split(7000) == [[0, 1, 2, 3], [4]]
+    # 25,000 steps/s: 0.33 h, all five in one sweep
+    assert screen.confirmation_split(25000) == [[0, 1, 2, 3, 4]]
+    # 3,000 steps/s: 2.8 h, longer than a session: one round of two per sweep
+    assert screen.confirmation_split(3000) == [[0, 1], [2, 3], [4]]
+
+
+def test_decide_end_to_end_on_kept_screen_sweeps(tmp_path, monkeypatch):
+    """From the written specs and kept screen sweeps to screen.md/json: the chosen sweep, its
+    agent keys, its measured speed and the confirmation's split."""
+    results, specs, sweeps = tmp_path / "results", tmp_path / "specs", tmp_path / "sweeps"
+    for part in screen.PARTS:
+        (results / part).mkdir(parents=True)
+        (results / part / "trials.json").write_text(json.dumps({"rows": [
+            _row(f"ppo-lstm-t{part[-1]}1", 0.9, **{"agent.lstm_hidden": 64})]}))
+    monkeypatch.setattr(screen, "SPECS", specs)
+    written = [p.stem for p, _ in screen.write_specs(results, specs)]
+    srs = {"paper_best_screen_today": 0.85, "paper_best_screen_a_ta1": 0.97,
+           "paper_best_screen_b_tb1": 0.93}
+    for name in written:
+        trials = [{"id": f"ppo-lstm-s{s}", "seed": s} for s in screen.SEEDS]
+        (sweeps / name).mkdir(parents=True)
+        (sweeps / name / "sweep.json").write_text(json.dumps({"trials": trials}))
+        for t in trials:
+            run = sweeps / name / "runs" / t["id"]
+            (run / "checkpoints").mkdir(parents=True)
+            (run / "checkpoints" / "selected.json").write_text(json.dumps({
+                "selected": "last", "candidates": [{"checkpoint": "last",
+                                                    "success": srs[name]}]}))
+            (run / "timing.csv").write_text("iteration,env_steps,seconds,steps_per_s\n"
+                                            "1,1,60,10\n2,2,1,7000\n3,3,1,7000\n")
+    result = screen.run_decide(sweeps, results)
+    assert result["chosen"] == "paper_best_screen_a_ta1" and result["beats_today"]
+    assert result["agent"] == {"lr": 1e-3, "lstm_hidden": 64}
+    assert result["steps_per_s"] == 7000 and result["confirmation_split"] == [[0, 1, 2, 3], [4]]
+    text = (results / "screen.md").read_text()
+    assert "paper_best_screen_a_ta1 **chosen**" in text and "[0, 1, 2, 3] and [4]" in text
+    assert json.loads((results / "screen.json").read_text())["chosen"] == result["chosen"]
