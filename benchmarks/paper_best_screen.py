@@ -125,12 +125,8 @@ def validation_srs(sweep: Path, select: bool = True) -> list[float | None]:
     from uavflow.evaluate.selection import select_checkpoint
     from uavflow.sweeps.report.runs import _validation
 
-    doc = json.loads((sweep / "sweep.json").read_text())
     out: list[float | None] = []
-    for t in sorted(doc["trials"], key=lambda t: t["seed"]):
-        run = sweep / t["id"]
-        if not run.is_dir():  # a sweep kept by keep_sweep.py
-            run = sweep / "runs" / t["id"]
+    for run in _run_dirs(sweep):
         facts = json.loads((run / "sweep_facts.json").read_text()) \
             if (run / "sweep_facts.json").is_file() else {}
         if not (run / "checkpoints" / "selected.json").is_file():
@@ -142,10 +138,13 @@ def validation_srs(sweep: Path, select: bool = True) -> list[float | None]:
     return out
 
 
-def _trial_ids(sweep: Path) -> list[str]:
-    """A screen sweep's trial folders, live or kept (``runs/<id>``)."""
-    ids = [t["id"] for t in json.loads((sweep / "sweep.json").read_text())["trials"]]
-    return [i if (sweep / i).is_dir() else f"runs/{i}" for i in ids]
+def _run_dirs(sweep: Path) -> list[Path]:
+    """A screen sweep's trial folders in seed order, live or kept by ``keep_sweep.py``
+    (``runs/<id>``)."""
+    trials = sorted(json.loads((sweep / "sweep.json").read_text())["trials"],
+                    key=lambda t: t["seed"])
+    return [sweep / t["id"] if (sweep / t["id"]).is_dir() else sweep / "runs" / t["id"]
+            for t in trials]
 
 
 def decide(srs: dict[str, list[float | None]], today: str = TODAY) -> dict[str, Any]:
@@ -234,8 +233,8 @@ def run_decide(sweeps_dir: Path, results: Path = RESULTS, select: bool = True
     result["agent"] = None if result["chosen"] is None else {
         k.removeprefix("agent."): v for k, v in specs[result["chosen"]].items()
         if k.startswith("agent.")}
-    rates = [steps_per_s(sweeps_dir / result["chosen"] / t) for t in
-             _trial_ids(sweeps_dir / result["chosen"])] if result["chosen"] else []
+    rates = [steps_per_s(run) for run in _run_dirs(sweeps_dir / result["chosen"])] \
+        if result["chosen"] else []
     rates = [r for r in rates if r is not None]
     result["steps_per_s"] = statistics.median(rates) if rates else None
     result["confirmation_split"] = (confirmation_split(result["steps_per_s"])
