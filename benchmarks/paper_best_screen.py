@@ -17,6 +17,10 @@ estimated wall time from the trial's measured env steps/s.
 episodes (``uavflow select``; a selection already made is reused, as ``uavflow sweep
 report`` does), and writes ``screen.md`` and ``screen.json``: per candidate the mean per-seed
 validation SR of its selected checkpoint, the chosen one, and whether it beats today's.
+
+``confirm`` (stage 3) writes the confirmation's sweep specs from ``screen.json``: the
+``paper-best`` agent preset, 5 seeds x 30M env steps in the groups ``decide`` fixed from the
+chosen configuration's measured speed. It refuses while the preset differs from the choice.
 """
 
 from __future__ import annotations
@@ -244,14 +248,76 @@ def run_decide(sweeps_dir: Path, results: Path = RESULTS, select: bool = True
     return result
 
 
+# -- stage 3 ----------------------------------------------------------------------------------
+CONFIRM = "paper_best_confirm"
+PRESET = "paper-best"
+#: As experiment B's tuned runs (`paper_task_tuned_ppo_lstm_a.yaml`), the baselines of rules 2-3.
+CONFIRM_TRAINING = {"eval_every": 5, "eval_episodes": 100, "checkpoint_every": 10}
+
+
+def confirm_text(name: str, seeds: list[int], groups: list[list[int]], rate: float) -> str:
+    """One confirmation sweep: the `paper-best` preset on `paper`, ``seeds`` x 30M."""
+    import yaml
+
+    doc = {"name": name, "algos": ["ppo-lstm"], "seeds": seeds,
+           "overrides": {"preset": PRESET, "env.preset": "paper"}, "flows": ["builtin"],
+           "steps": CONFIRM_STEPS, "training": CONFIRM_TRAINING,
+           "resources": {"cpus": 1, "torch_threads": 1}, "paper": PAPER}
+    names = " ".join(f"{CONFIRM}_{chr(97 + i)}" for i in range(len(groups)))
+    head = (f"# Issue 28's confirmation (benchmarks/results/paper_best_plan.md, stage 3): the "
+            f"`{PRESET}` agent preset,\n# seeds {seeds} of {CONFIRM_SEEDS} x "
+            f"{CONFIRM_STEPS // 1_000_000}M env steps; split {groups} from the screen's "
+            f"{rate:,.0f} env steps/s per trial.\n"
+            "# Written by benchmarks/paper_best_screen.py confirm; not edited by hand.\n"
+            f"#   uavflow sweep run examples/sweeps/{name}.yaml --num-cpus {CORES}\n"
+            f"#   uavflow sweep report {names} \\\n"
+            "#       paper_task_tuned_ppo_lstm_a paper_task_tuned_ppo_lstm_b paper_task_tuned_ppo "
+            "--reference --out <dir>\n")
+    return head + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
+
+
+def write_confirm(results: Path = RESULTS, out: Path = SPECS) -> list[Path]:
+    """The confirmation's specs, one per group of ``screen.json``'s split."""
+    from uavflow.agents.config import _preset_values
+    from uavflow.errors import ConfigError
+    from uavflow.io import atomic_write_text
+
+    path = results / "screen.json"
+    if not path.is_file():
+        raise SystemExit(f"{path} is missing: run `paper_best_screen.py decide` first")
+    screen = json.loads(path.read_text())
+    if not screen.get("confirmation_split") or not screen.get("agent"):
+        raise SystemExit(f"{path} chose nothing yet: the screen has not finished")
+    want = {**_preset_values("ppo-lstm", "default"), **screen["agent"]}
+    try:
+        have = _preset_values("ppo-lstm", PRESET)  # type: ignore[arg-type]
+    except ConfigError as exc:
+        raise SystemExit(f"agent preset {PRESET} is missing ({exc}): add it first") from None
+    if have != want:
+        diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
+        raise SystemExit(f"agent preset {PRESET} differs from {path.name}'s choice at {diff}")
+    groups = screen["confirmation_split"]
+    written = []
+    for i, seeds in enumerate(groups):
+        name = f"{CONFIRM}_{chr(97 + i)}"
+        atomic_write_text(out / f"{name}.yaml",
+                          confirm_text(name, seeds, groups, screen["steps_per_s"]))
+        written.append(out / f"{name}.yaml")
+    return written
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("specs", help="R1: write the screen's sweep specs")
     d = sub.add_parser("decide", help="R2: choose on the screen's validation episodes")
     d.add_argument("--sweeps-dir", type=Path, default=Path("sweeps"))
+    sub.add_parser("confirm", help="stage 3: write the confirmation's sweep specs")
     args = parser.parse_args(argv)
-    if args.command == "specs":
+    if args.command == "confirm":
+        for path in write_confirm():
+            print(path.relative_to(ROOT))
+    elif args.command == "specs":
         for path, hours in write_specs():
             est = "" if hours is None else f" (about {hours:.1f} core-hours at the trial's rate)"
             print(f"{path.relative_to(ROOT)}{est}")

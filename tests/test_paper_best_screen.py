@@ -175,3 +175,41 @@ def test_decide_end_to_end_on_kept_screen_sweeps(tmp_path, monkeypatch):
     text = (results / "screen.md").read_text()
     assert "paper_best_screen_a_ta1 **chosen**" in text and "[0, 1, 2, 3] and [4]" in text
     assert json.loads((results / "screen.json").read_text())["chosen"] == result["chosen"]
+
+
+def test_confirm_writes_the_split_as_paper_best_sweeps_and_refuses_a_stale_preset(
+        tmp_path, monkeypatch):
+    """Stage 3's specs follow screen.json's split; they are written only while the
+    `paper-best` preset is the default preset plus the screen's chosen agent keys."""
+    import uavflow.agents.config as config
+    from uavflow.sweeps.spec import load_spec
+
+    chosen = {"lr": 2e-3, "lstm_hidden": 64, "separate_value": True}
+    (tmp_path / "screen.json").write_text(json.dumps({
+        "chosen": "paper_best_screen_a_ta1", "agent": chosen, "steps_per_s": 7000.0,
+        "confirmation_split": [[0, 1, 2, 3], [4]]}))
+    real = config._preset_values
+    preset = {**real("ppo-lstm", "default"), **chosen}
+
+    def fake(algo, name):
+        return dict(preset) if name == "paper-best" else real(algo, name)
+
+    monkeypatch.setattr(config, "_preset_values", fake)
+    out = tmp_path / "specs"
+    out.mkdir()
+    written = screen.write_confirm(tmp_path, out)
+    assert [p.stem for p in written] == ["paper_best_confirm_a", "paper_best_confirm_b"]
+    a, b = (load_spec(p) for p in written)
+    assert (a.seeds, b.seeds) == ([0, 1, 2, 3], [4])
+    assert a.steps == 30_000_000 and a.algos == ["ppo-lstm"]
+    assert a.overrides == {"preset": "paper-best", "env.preset": "paper"}
+    tuned = load_spec(ROOT / "examples" / "sweeps" / "paper_task_tuned_ppo_lstm_a.yaml")
+    assert (a.training, a.steps, a.flows) == (tuned.training, tuned.steps, tuned.flows)
+    assert "paper_best_confirm_a paper_best_confirm_b" in written[0].read_text()
+
+    preset["lr"] = 1e-3  # the preset no longer is the choice
+    with pytest.raises(SystemExit, match=r"differs .* at \['lr'\]"):
+        screen.write_confirm(tmp_path, out)
+    (tmp_path / "screen.json").write_text(json.dumps({"chosen": None, "agent": None}))
+    with pytest.raises(SystemExit, match="chose nothing"):
+        screen.write_confirm(tmp_path, out)
