@@ -472,7 +472,7 @@ def test_complete_episodes_must_fit_in_a_rollout(tmp_path):
 def test_an_unknown_preset_names_them_all():
     from uavflow.runs import prepare
 
-    with pytest.raises(ConfigError, match="paper, default, authors-text, authors-code"):
+    with pytest.raises(ConfigError, match="paper, default, authors-text, authors-code, paper-best"):
         prepare({"algo": "ppo", "preset": "fast"})
 
 

@@ -213,3 +213,31 @@ def test_confirm_writes_the_split_as_paper_best_sweeps_and_refuses_a_stale_prese
     (tmp_path / "screen.json").write_text(json.dumps({"chosen": None, "agent": None}))
     with pytest.raises(SystemExit, match="chose nothing"):
         screen.write_confirm(tmp_path, out)
+
+
+def test_paper_best_preset_is_the_screens_choice(tmp_path):
+    """The `paper-best` agent preset is the `default` preset plus the agent keys rule R2
+    chose (committed screen.json): a change to either fails here. PPO+LSTM's only, in one
+    line from the installed script for the other agents."""
+    import subprocess
+    import sys
+
+    from uavflow.agents.config import PPOLSTMConfig, _preset_values, agent_preset
+    from uavflow.errors import ConfigError
+
+    chosen = json.loads((screen.RESULTS / "screen.json").read_text())
+    assert chosen["agent"], "the screen chose nothing"
+    want = {**_preset_values("ppo-lstm", "default"), **chosen["agent"]}
+    assert _preset_values("ppo-lstm", "paper-best") == want
+    assert agent_preset("ppo-lstm", "paper-best") == PPOLSTMConfig.model_validate(want)
+    for algo in ("ppo", "td3"):
+        with pytest.raises(ConfigError, match="paper-best is for ppo-lstm only"):
+            agent_preset(algo, "paper-best")
+    uavflow = Path(sys.executable).parent / "uavflow"
+    r = subprocess.run([str(uavflow), "train", "--algo", "td3", "--agent-preset", "paper-best",
+                        "--runs-dir", str(tmp_path / "runs")], capture_output=True, text=True,
+                       timeout=300)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert "paper-best is for ppo-lstm only" in lines[0]
+    assert not (tmp_path / "runs").exists()

@@ -1,5 +1,6 @@
 """Agent configurations: frozen pydantic models with the presets ``paper``, ``default``,
-``authors-text`` (``authors`` is its old name, still accepted) and ``authors-code``.
+``authors-text`` (``authors`` is its old name, still accepted), ``authors-code`` and
+``paper-best``.
 
 ``paper`` is the paper's hyperparameter table (values it does not state take the usual PPO/TD3
 defaults, marked "unstated" below). ``default`` is tuned for the fastest honest path to a high
@@ -22,7 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from uavflow.agents.schedules import ScheduleKind
 from uavflow.errors import ConfigError
 
-PresetName = Literal["paper", "default", "authors-text", "authors-code", "authors"]
+PresetName = Literal["paper", "default", "authors-text", "authors-code", "paper-best",
+                     "authors"]
 #: Old preset names still accepted (committed runs and sweep specs name them) -> today's.
 PRESET_ALIASES: dict[str, str] = {"authors": "authors-text"}
 
@@ -260,6 +262,40 @@ AUTHORS_CODE: dict[str, dict[str, Any]] = {
 }
 
 
+# The `paper-best` preset: issue 28's search on the paper's task (the `paper` env preset), the
+# configuration rule R2 of benchmarks/results/paper_best_plan.md chose on validation episodes
+# in the screen (benchmarks/results/paper_best/screen.md): the `default` preset plus these
+# keys, exactly the chosen trial's (a test keeps them equal to screen.json). PPO+LSTM's only:
+# PPO was not searched and TD3's search has not chosen.
+PAPER_BEST: dict[str, dict[str, Any]] = {
+    "ppo-lstm": {
+        "lr": 0.0013927974730341356,
+        "lr_schedule": "constant",
+        "lr_final": 0.21366984692418017,
+        "entropy_coef": 0.0013816356822574799,
+        "entropy_schedule": "linear",
+        "lstm_hidden": 64,
+        "lstm_layers": 2,
+        "privileged_critic": False,
+        "separate_value": True,
+        "aux_motion_coef": 1.0,
+        "gamma": 0.99,
+        "gae_lambda": 0.98,
+        "clip": 0.2,
+        "epochs": 6,
+        "num_envs": 64,
+        "rollout_steps": 160,
+        "minibatch_size": 1280,
+        "chunk_len": 40,
+    },
+}
+#: Presets that exist for some agents only, with the reason given to the others.
+ONLY_FOR: dict[str, tuple[dict[str, dict[str, Any]], str]] = {
+    "authors-code": (AUTHORS_CODE, "the authors' code trains no other agent"),
+    "paper-best": (PAPER_BEST, "issue 28's search chose PPO+LSTM's configuration only"),
+}
+
+
 def _preset_values(algo: str, name: PresetName) -> dict[str, Any]:
     name = PRESET_ALIASES.get(name, name)  # type: ignore[assignment]
     if name == "paper":
@@ -268,11 +304,13 @@ def _preset_values(algo: str, name: PresetName) -> dict[str, Any]:
         return {k: v for k, (v, _why) in DEFAULT_DIFFERENCES[algo].items()}
     if name == "authors-text":
         return dict(AUTHORS_TEXT[algo])
-    if name == "authors-code":
-        if algo not in AUTHORS_CODE:
-            raise ConfigError(f"agent preset authors-code is for ppo-lstm only, not {algo}: the "
-                              f"authors' code trains no other agent")
-        return dict(AUTHORS_CODE[algo])
+    if name in ONLY_FOR:
+        table, why = ONLY_FOR[name]
+        if algo not in table:
+            raise ConfigError(f"agent preset {name} is for {', '.join(table)} only, not "
+                              f"{algo}: {why}")
+        base = _preset_values(algo, "default") if name == "paper-best" else {}
+        return {**base, **table[algo]}
     raise ConfigError(f"unknown agent preset {name!r}; choose one of "
                       f"{', '.join(get_args(PresetName))}")
 

@@ -16,7 +16,7 @@ from uavflow.errors import ConfigError
 ALGOS = ("ppo-lstm", "ppo", "td3")
 #: uavflow.agents.config.PresetName, named here so that --help imports no agent code (a test
 #: keeps the two equal).
-AGENT_PRESETS = ("paper", "default", "authors-text", "authors-code")
+AGENT_PRESETS = ("paper", "default", "authors-text", "authors-code", "paper-best")
 
 
 @app.command("train")
