@@ -44,6 +44,7 @@ nav:
       - "Beating the paper on its task: the plan": results/paper_best_plan.md
       - "The search, PPO+LSTM part a": results/paper_best/tune_paper_ppo_lstm_a/trials.md
       - "The search, PPO+LSTM part b": results/paper_best/tune_paper_ppo_lstm_b/trials.md
+      - "The screen": results/paper_best/screen.md
       - "Our task: the paper's table": results/paper_table_v2/report.md
       - "Our task on flow v1": results/paper_table/report.md
       - "Unseen cities: the plan": results/unseen_cities_plan.md

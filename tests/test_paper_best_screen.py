@@ -241,3 +241,20 @@ def test_paper_best_preset_is_the_screens_choice(tmp_path):
     assert r.returncode == 2 and len(lines) == 1, r.stderr
     assert "paper-best is for ppo-lstm only" in lines[0]
     assert not (tmp_path / "runs").exists()
+
+
+def test_the_committed_confirmation_specs_are_confirm_s_output(tmp_path):
+    """examples/sweeps/paper_best_confirm_*.yaml are what `confirm` writes from the committed
+    screen.json, and together they fly seeds 0-4 once each with the paper-best preset."""
+    from uavflow.sweeps import load_spec
+    from uavflow.sweeps.spec import expand_trials
+
+    written = screen.write_confirm(screen.RESULTS, tmp_path)
+    committed = sorted(screen.SPECS.glob(f"{screen.CONFIRM}_*.yaml"))
+    assert [p.name for p in committed] == [p.name for p in written]
+    for mine, theirs in zip(written, committed, strict=True):
+        assert mine.read_text() == theirs.read_text()
+    trials = [t for p in committed for t in expand_trials(load_spec(p), ["builtin"])]
+    assert sorted(t.seed for t in trials) == list(range(screen.CONFIRM_SEEDS))
+    assert all(t.run_spec["preset"] == "paper-best" and t.run_spec["env"]["preset"] == "paper"
+               and t.run_spec["training"]["total_steps"] == 30_000_000 for t in trials)
