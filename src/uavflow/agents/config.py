@@ -289,10 +289,12 @@ PAPER_BEST: dict[str, dict[str, Any]] = {
         "chunk_len": 40,
     },
 }
-#: Presets that exist for some agents only, with the reason given to the others.
-ONLY_FOR: dict[str, tuple[dict[str, dict[str, Any]], str]] = {
-    "authors-code": (AUTHORS_CODE, "the authors' code trains no other agent"),
-    "paper-best": (PAPER_BEST, "issue 28's search chose PPO+LSTM's configuration only"),
+#: Presets that exist for some agents only: their values, the preset they sit on, and the
+#: reason given to the other agents.
+ONLY_FOR: dict[str, tuple[dict[str, dict[str, Any]], str, str]] = {
+    "authors-code": (AUTHORS_CODE, "paper", "the authors' code trains no other agent"),
+    "paper-best": (PAPER_BEST, "default", "issue 28's search chose PPO+LSTM's configuration "
+                   "only"),
 }
 
 
@@ -305,12 +307,11 @@ def _preset_values(algo: str, name: PresetName) -> dict[str, Any]:
     if name == "authors-text":
         return dict(AUTHORS_TEXT[algo])
     if name in ONLY_FOR:
-        table, why = ONLY_FOR[name]
+        table, base, why = ONLY_FOR[name]
         if algo not in table:
             raise ConfigError(f"agent preset {name} is for {', '.join(table)} only, not "
                               f"{algo}: {why}")
-        base = _preset_values(algo, "default") if name == "paper-best" else {}
-        return {**base, **table[algo]}
+        return {**_preset_values(algo, base), **table[algo]}  # type: ignore[arg-type]
     raise ConfigError(f"unknown agent preset {name!r}; choose one of "
                       f"{', '.join(get_args(PresetName))}")
 
